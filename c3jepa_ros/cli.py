@@ -1,0 +1,92 @@
+"""The ``c3jepa`` command: one entry point, sub-commands loaded lazily.
+
+Each sub-command lives in the module of its stage of the data flow and exposes
+``add_arguments(parser)`` and ``main(args) -> int``; this file only routes, so that
+``c3jepa --help`` stays fast and a broken optional stage never breaks the others.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# (group, command) -> (module, one-line help). Group None: a top-level command.
+COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
+    (None, "replay"): ("c3jepa_ros.nodes.replay", "publish a rosbag2 recording onto the live graph"),
+    (None, "record"): ("c3jepa_ros.nodes.record", "record live topics into an MCAP bag"),
+    (None, "run"): ("c3jepa_ros.nodes.suite", "run the node suite (encoder, MPC) in one process"),
+    (None, "encoder-node"): ("c3jepa_ros.nodes.encoder_node", "run the encoder node alone"),
+    (None, "mpc-node"): ("c3jepa_ros.nodes.mpc_node", "run the MPC ranking node alone"),
+    (None, "demo"): ("c3jepa_ros.demo", "main job: replay the sample bag through the suite and report"),
+    ("sim", "release"): ("c3jepa_ros.sim.release", "record a simulated release with manifest and splits"),
+    ("sim", "preview"): ("c3jepa_ros.sim.preview", "contact sheet PNG of a recording"),
+    ("sim", "live"): ("c3jepa_ros.nodes.sim_node", "run the simulator live on the ROS graph"),
+    ("sim", "anchors"): ("c3jepa_ros.sim.anchors", "propose weak anchor masks by clustering patch features"),
+    ("train", "backbone"): ("c3jepa_ros.train.backbone", "pretrain the built-in small backbone"),
+    ("train", "encoder"): ("c3jepa_ros.train.encoder", "train the OCPD slot encoder"),
+    ("train", "predictor"): ("c3jepa_ros.train.predictor", "train the control-conditioned predictor"),
+    ("eval", "encoder"): ("c3jepa_ros.eval.encoder", "representation metrics (Dice, held-out view, rank)"),
+    ("eval", "predictor"): ("c3jepa_ros.eval.predictor", "prediction and rollout evidence"),
+    ("eval", "ranking"): ("c3jepa_ros.eval.ranking", "matched-endpoint ranking diagnostic"),
+    ("bench", "sim"): ("c3jepa_ros.sim.bench", "simulator frames per second"),
+    ("bench", "encoder"): ("c3jepa_ros.eval.bench_encoder", "encoder rate and latency"),
+    ("bench", "predictor"): ("c3jepa_ros.eval.bench_predictor", "predictor parameters, latency, throughput"),
+    ("bench", "mpc"): ("c3jepa_ros.eval.bench_mpc", "MPC ranking latency against candidate count"),
+}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="c3jepa", description="Underwater C3-JEPA world model for a salvage ROV: simulate, train, evaluate, replay and run the ROS 2 node suite.")
+    top = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for (group, name), (module, help_text) in COMMANDS.items():
+        if group is None:
+            container = top
+        else:
+            if group not in groups:
+                group_parser = top.add_parser(group, help=f"{group} commands")
+                groups[group] = group_parser.add_subparsers(dest="subcommand", required=True, metavar="SUBCOMMAND")
+            container = groups[group]
+        sub = container.add_parser(name, help=help_text)
+        sub.set_defaults(_module=module)
+        # Only import the module whose arguments are needed for this call.
+        wanted = argv[:1] == [name] if group is None else argv[:2] == [group, name]
+        if wanted:
+            importlib.import_module(module).add_arguments(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Everything from --ros-args on belongs to rclpy (remapping, parameters, log level).
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        split = argv.index("--ros-args")
+        argv, ros_args = argv[:split], argv[split:]
+    args = build_parser(argv).parse_args(argv)
+    args.ros_args = ros_args
+    return int(importlib.import_module(args._module).main(args) or 0)
+
+
+def _entry(*prefix: str):
+    """Console script for ``ros2 run c3jepa_ros <name>``: the same as ``c3jepa <prefix> ...``.
+
+    ROS arguments (``--ros-args ...``) are passed through untouched to rclpy.
+    """
+
+    def run() -> int:
+        return main([*prefix, *sys.argv[1:]])
+
+    return run
+
+
+encoder_node_main = _entry("encoder-node")
+mpc_node_main = _entry("mpc-node")
+sim_node_main = _entry("sim", "live")
+replay_main = _entry("replay")
+record_main = _entry("record")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
