@@ -22,14 +22,24 @@ def msg_dir() -> Path:
     """Directory holding the c3jepa_msgs ``.msg`` files.
 
     Looked up in order: $C3JEPA_MSG_DIR, the source tree (``msg_defs/msg`` next to the
-    package), the installed share directory of this package.
+    package), then the share directories of an installed c3jepa_msgs or c3jepa_ros found
+    through the ament index (a colcon or apt workspace).
     """
     candidates = []
     if os.environ.get("C3JEPA_MSG_DIR"):
         candidates.append(Path(os.environ["C3JEPA_MSG_DIR"]))
     here = Path(__file__).resolve()
     candidates.append(here.parents[2] / "msg_defs" / "msg")
-    candidates.append(here.parent / "msg")  # copy shipped as package data
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        for package, sub in ((MSG_PACKAGE, "msg"), ("c3jepa_ros", "msg_defs/msg")):
+            try:
+                candidates.append(Path(get_package_share_directory(package)) / sub)
+            except PackageNotFoundError:
+                pass
+    except ImportError:  # no ROS installation at all: only the source tree can serve
+        pass
     for candidate in candidates:
         if (candidate / "OcpdState.msg").is_file():
             return candidate
