@@ -18,6 +18,20 @@ MSG_PACKAGE = "c3jepa_msgs"
 CUSTOM_TYPES = ("OcpdState", "Candidate", "RankedCandidates")
 
 
+def _ament_share_dirs() -> list[Path]:
+    try:
+        from ament_index_python.packages import get_package_share_directory
+    except ImportError:  # no ROS installation at all: only the source tree can serve
+        return []
+    found = []
+    for package, sub in ((MSG_PACKAGE, "msg"), ("c3jepa_ros", "msg_defs/msg")):
+        try:
+            found.append(Path(get_package_share_directory(package)) / sub)
+        except (LookupError, OSError, ValueError):  # not indexed, or no AMENT_PREFIX_PATH
+            pass
+    return found
+
+
 def msg_dir() -> Path:
     """Directory holding the c3jepa_msgs ``.msg`` files.
 
@@ -28,23 +42,13 @@ def msg_dir() -> Path:
     candidates = []
     if os.environ.get("C3JEPA_MSG_DIR"):
         candidates.append(Path(os.environ["C3JEPA_MSG_DIR"]))
-    here = Path(__file__).resolve()
-    candidates.append(here.parents[2] / "msg_defs" / "msg")
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-        for package, sub in ((MSG_PACKAGE, "msg"), ("c3jepa_ros", "msg_defs/msg")):
-            try:
-                candidates.append(Path(get_package_share_directory(package)) / sub)
-            except PackageNotFoundError:
-                pass
-    except ImportError:  # no ROS installation at all: only the source tree can serve
-        pass
-    for candidate in candidates:
+    candidates.append(Path(__file__).resolve().parents[2] / "msg_defs" / "msg")
+    for candidate in [*candidates, *_ament_share_dirs()]:
         if (candidate / "OcpdState.msg").is_file():
             return candidate
     raise FileNotFoundError(
         "c3jepa_msgs .msg files not found; looked in " + ", ".join(str(c) for c in candidates)
+        + " and the ament index (is AMENT_PREFIX_PATH set?)"
     )
 
 
