@@ -1,0 +1,224 @@
+"""mpc_node: /ocpd/state + command topics -> /mpc/ranked_candidates, /mpc/setpoint, /diagnostics.
+
+Thin ROS glue around ``runtime.mpc_pipeline.MpcPipeline`` and ``mpc.planner.Planner``.
+Planning runs on a worker thread with a one-slot mailbox: when a newer state arrives while
+the previous plan is still running, the waiting state is replaced (counted as skipped),
+so the node always plans from the freshest state and callbacks never block.
+The goal comes from an OcpdState on ``goal_topic``, the ``~/capture_goal`` service (the
+current state becomes the goal), or ``goal_bag`` + ``goal_frame`` (a recorded state).
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+NODE_NAME = "mpc_node"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", default="", help="predictor checkpoint stem (default: the shipped one)")
+    parser.add_argument("--params-file", default="", help="ROS parameter YAML (default params/mpc_node.yaml)")
+
+
+def _make_node(overrides: dict[str, Any]):
+    from c3jepa_msgs.msg import Candidate, OcpdState, RankedCandidates
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    from std_srvs.srv import Trigger
+
+    from c3jepa_ros.checkpoints import default_stem
+    from c3jepa_ros.model.predictor import load_predictor
+    from c3jepa_ros.mpc.goal import load_goal_from_bag
+    from c3jepa_ros.mpc.planner import Planner, PlannerConfig
+    from c3jepa_ros.nodes.convert import CONTROL_NAMES, diagnostic_status, msg_tokens, time_msg, time_ns
+    from c3jepa_ros.nodes.params import declare
+    from c3jepa_ros.runtime.mpc_pipeline import Fault, MpcPipeline
+
+    class MpcNode(Node):
+        def __init__(self) -> None:
+            super().__init__(NODE_NAME)
+            p = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
+            checkpoint = overrides.get("checkpoint") or p("checkpoint", "", "predictor checkpoint stem; empty: shipped")
+            state_dt = p("state_dt", 0.25, "state step (s); also the planning deadline", min_value=0.01, max_value=10.0)
+            stale_after = p("stale_after", 1.0, "states older than this are not planned from (s)",
+                            min_value=0.0, max_value=60.0)
+            self.top_k = p("top_k", 8, "candidates published, best first", min_value=1, max_value=4096)
+            num_candidates = p("num_candidates", 64, "candidate sequences per plan", min_value=4, max_value=4096)
+            refine_iters = p("refine_iterations", 0, "CEM refinement iterations", min_value=0, max_value=20)
+            blend_k = p("blend_top_k", 1, "setpoint from a weighted blend of the top k (1: best only)",
+                        min_value=1, max_value=64)
+            goal_topic = p("goal_topic", "/mpc/goal", "OcpdState topic that sets the goal")
+            goal_bag = p("goal_bag", "", "bag with /ocpd/state to take the goal from (optional)")
+            goal_frame = p("goal_frame", "last", "goal frame in goal_bag: last | index:N | time:S | phase:NAME")
+            threads = p("torch_threads", 1, "torch intra-op threads", min_value=1, max_value=64)
+            self.state_dt = state_dt
+
+            import torch
+
+            torch.set_num_threads(int(threads))
+            self.predictor = load_predictor(checkpoint or default_stem("predictor"))
+            config = PlannerConfig(num_candidates=num_candidates, refine_iterations=refine_iters, blend_top_k=blend_k)
+            self.planner = Planner(self.predictor, config)
+            self.pipeline = MpcPipeline(self.planner, self.predictor.encoder_model_id, state_dt=state_dt,
+                                        stale_after=stale_after)
+            if goal_bag:
+                self.pipeline.set_goal(load_goal_from_bag(goal_bag, goal_frame), f"bag {goal_bag} [{goal_frame}]")
+            self.warnings: dict[str, str] = {}
+
+            reliable = QoSProfile(depth=10)
+            self.ranked_pub = self.create_publisher(RankedCandidates, "/mpc/ranked_candidates", reliable)
+            self.setpoint_pub = self.create_publisher(Float64MultiArray, "/mpc/setpoint", reliable)
+            self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable)
+            self.create_subscription(OcpdState, "/ocpd/state", self._on_state, reliable)
+            self.create_subscription(OcpdState, goal_topic, self._on_goal, reliable)
+            self.create_subscription(Float64MultiArray, "/rov/thrusters/command",
+                                     lambda m: self._on_command("thrusters", m), reliable)
+            self.create_subscription(Float64MultiArray, "/rov/gripper/command",
+                                     lambda m: self._on_command("gripper", m), reliable)
+            self.create_service(Trigger, "~/capture_goal", self._on_capture)
+            self.create_timer(1.0, self._publish_diagnostics)
+            self._mailbox: Any = None
+            self._skipped = 0
+            self._wake = threading.Condition()
+            self._stop = threading.Event()
+            self._worker = threading.Thread(target=self._work, name="mpc-worker", daemon=True)
+            self._worker.start()
+            self.get_logger().info(f"predictor {self.predictor.model_id} (encoder {self.predictor.encoder_model_id}), "
+                                   f"{num_candidates} candidates x {self.predictor.future} steps")
+
+        # -- callbacks ------------------------------------------------------------------
+        def _on_command(self, kind: str, msg: Any) -> None:
+            warning = self.pipeline.on_command(kind, msg.data)
+            if warning:
+                self.warnings["command"] = warning
+                self.get_logger().warning(warning, throttle_duration_sec=5.0)
+
+        def _on_goal(self, msg: Any) -> None:
+            try:
+                self.pipeline.set_goal(msg_tokens(msg), f"topic (stamp {time_ns(msg.header.stamp)})")
+            except ValueError as exc:
+                self.warnings["goal"] = f"goal rejected: {exc}"
+
+        def _on_capture(self, request: Any, response: Any) -> Any:
+            response.success = self.pipeline.capture_goal()
+            response.message = "goal captured from the current state" if response.success else "no state received yet"
+            return response
+
+        def _on_state(self, msg: Any) -> None:
+            with self._wake:
+                if self._mailbox is not None:
+                    self._skipped += 1
+                self._mailbox = msg
+                self._wake.notify()
+
+        def _work(self) -> None:
+            while not self._stop.is_set():
+                with self._wake:
+                    if self._mailbox is None:
+                        self._wake.wait(0.2)
+                    msg, self._mailbox = self._mailbox, None
+                if msg is None:
+                    continue
+                try:
+                    self._plan(msg)
+                except Exception as exc:  # the node stays up; the diagnostic says why
+                    self.warnings["plan"] = f"planning failed: {exc}"
+                    self.get_logger().error(self.warnings["plan"], throttle_duration_sec=5.0)
+
+        def _plan(self, msg: Any) -> None:
+            stamp = time_ns(msg.header.stamp)
+            try:
+                tokens = msg_tokens(msg)
+            except ValueError as exc:
+                self.warnings["state"] = str(exc)
+                return
+            now = self.get_clock().now().nanoseconds
+            result = self.pipeline.on_state(stamp, tokens, msg.model_id, now)
+            if isinstance(result, Fault):
+                if result.reason != "warming_up":
+                    self.get_logger().warning(f"no setpoint: {result.reason}: {result.detail}",
+                                              throttle_duration_sec=5.0)
+                return
+            self._publish(result, msg)
+
+        def _publish(self, result: Any, state_msg: Any) -> None:
+            out = RankedCandidates()
+            out.header.stamp = self.get_clock().now().to_msg()
+            out.header.frame_id = state_msg.header.frame_id
+            out.planned_from = state_msg.header.stamp
+            out.horizon = int(result.commands.shape[1])
+            out.step_dt = float(self.state_dt)
+            out.channel_names = list(CONTROL_NAMES)
+            for rank, index in enumerate(result.order[: self.top_k]):
+                cand = Candidate()
+                cand.rank = rank
+                cand.cost = float(result.costs[index])
+                cand.cost_names = list(result.cost_names)
+                cand.cost_values = [float(v) for v in result.cost_terms[index]]
+                cand.source = str(result.sources[index])
+                cand.commands = result.commands[index].astype(np.float32).ravel().tolist()
+                out.candidates.append(cand)
+            out.num_evaluated = int(result.commands.shape[0])
+            out.planning_latency_s = float(result.latency_s)
+            out.deadline_overrun = bool(result.deadline_overrun)
+            out.model_id = self.predictor.model_id
+            out.encoder_model_id = self.predictor.encoder_model_id
+            self.ranked_pub.publish(out)
+            setpoint = Float64MultiArray()
+            setpoint.layout.dim = [MultiArrayDimension(label="channels", size=len(CONTROL_NAMES), stride=len(CONTROL_NAMES))]
+            setpoint.data = [float(v) for v in result.setpoint[0]]
+            self.setpoint_pub.publish(setpoint)
+
+        def _publish_diagnostics(self) -> None:
+            diag = self.pipeline.diagnostics()
+            fault = self.pipeline.last_fault
+            level, message = DiagnosticStatus.OK, "planning"
+            if fault is not None:
+                level = DiagnosticStatus.OK if fault.reason == "warming_up" else DiagnosticStatus.WARN
+                message = f"no setpoint: {fault.reason}: {fault.detail}"
+                if fault.reason == "model_mismatch":
+                    level = DiagnosticStatus.ERROR
+            if self.pipeline.counts["states"] == 0:
+                level, message = DiagnosticStatus.WARN, "no /ocpd/state received yet"
+            if self.warnings:
+                message += "; " + "; ".join(self.warnings.values())
+            values = {"predictor_model_id": self.predictor.model_id,
+                      "encoder_model_id": self.predictor.encoder_model_id, "skipped_states": self._skipped, **diag}
+            array = DiagnosticArray()
+            array.header.stamp = self.get_clock().now().to_msg()
+            array.status = [diagnostic_status(f"{self.get_name()}: mpc ranking", "c3jepa_ros", level, message, values)]
+            self.diag_pub.publish(array)
+            self.warnings.clear()
+
+        def destroy_node(self) -> None:
+            self._stop.set()
+            self._worker.join(timeout=2.0)
+            super().destroy_node()
+
+    return MpcNode()
+
+
+def main(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from c3jepa_ros.nodes.spin import ros_args_with_params
+
+    rclpy.init(args=ros_args_with_params(args, "mpc_node.yaml"))
+    node = _make_node({"checkpoint": args.checkpoint})
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
