@@ -1,0 +1,14 @@
+# mpc_node parameters
+mpc_node:
+  ros__parameters:
+    checkpoint: ""             # empty: the shipped c3jepa_ros/checkpoints/predictor
+    state_dt: 0.25             # s; also the planning deadline
+    stale_after: 1.0           # s; older states are not planned from
+    num_candidates: 64
+    refine_iterations: 0       # CEM iterations after the first ranking
+    blend_top_k: 1             # setpoint from the best (1) or a weighted blend of the top k
+    top_k: 8                   # candidates published
+    goal_topic: /mpc/goal
+    goal_bag: ""               # optional bag with /ocpd/state to take the goal from
+    goal_frame: last           # last | index:N | time:S | phase:NAME
+    torch_threads: 1
