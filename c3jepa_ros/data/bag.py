@@ -139,6 +139,8 @@ class BagWriter:
 
     def write_raw(self, topic: str, data: bytes | memoryview, t_ns: int) -> None:
         """Write already CDR-serialized bytes (as received from a live subscription)."""
+        if topic not in self._connections:
+            raise BagError("topic not registered with add_topic", bag=self.path, topic=topic, t_ns=t_ns)
         self._writer.write(self._connections[topic], int(t_ns), data)
         self.counts[topic] += 1
 

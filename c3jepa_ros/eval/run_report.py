@@ -120,7 +120,9 @@ def rollout_vs_persistence(predictor: Any, states: np.ndarray, controls: np.ndar
         return {"windows": 0}
     hist = np.stack([states[s - history:s] for s in starts])  # [W, H, 5, D]
     hist_c = np.stack([controls[s - history:s] for s in starts])  # [W, H, 18]
-    fut_c = np.stack([controls[s:s + horizon] for s in starts])[:, None]  # [W, 1, F, 18]
+    # The command in force at the last history state drives the first predicted step
+    # (predictor.rollout's timing convention), so the future commands start at s - 1.
+    fut_c = np.stack([controls[s - 1:s + horizon - 1] for s in starts])[:, None]  # [W, 1, F, 18]
     truth = np.stack([states[s:s + horizon] for s in starts])  # [W, F, 5, D]
     with torch.no_grad():
         pred = predictor.rollout(torch.from_numpy(hist), torch.from_numpy(hist_c),
