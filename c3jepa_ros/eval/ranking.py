@@ -1,0 +1,194 @@
+"""Matched-endpoint ranking diagnostic (paper Sec. V-E), with real physics as ground truth.
+
+Each group starts from one simulator state near the target, with four encoded history
+states. A random body-frame motion pulse (surge/sway/heave/yaw mix) of fixed length is
+placed at five distinct onsets inside the 12-step horizon: one placement is the
+*reference* and the other four are the *candidates*. All five command the same total
+impulse, so they aim at the same terminal pose and differ only in control timing; thrust
+build-up, drag and added mass make their real endpoints differ. The goal state is the
+encoded camera set at the reference's real endpoint. Ground truth for a candidate is the
+distance of its real terminal vehicle pose (relative to the target) to the reference's
+(position in m plus 0.5 m per rad of yaw). The world model ranks the four candidates by
+the latent distance of their predicted terminal target and gripper tokens to the goal.
+
+Reported, with bootstrap 95% CIs over groups (each group is its own scene seed, disjoint
+from every release seed): top-1 rate (model picks the truly best candidate), mean regret
+(true distance of the pick minus the group's best), for the model, for shuffled-control
+rollouts (each candidate's commands permuted in time: same commands, timing destroyed),
+and for chance (top-1 0.25, regret = mean over candidates); plus an *encoded-endpoint*
+reference that ranks by the encoder's tokens of the real endpoints (what a perfect
+predictor could reach with this latent distance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+GROUP_SEED_OFFSET = 50_000_000  # far from release seeds (releases use seed * 10_000 + i)
+HORIZON, PULSE = 12, 5
+ONSETS = tuple(range(0, HORIZON - PULSE + 1))  # 8 possible pulse onsets
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--encoder", default="", help="encoder checkpoint stem (default: shipped)")
+    parser.add_argument("--predictor", default="", help="predictor checkpoint stem (default: shipped)")
+    parser.add_argument("--groups", type=int, default=96, help="number of candidate groups (>= 90 in the docs)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--image-size", type=int, default=0, help="render size (default: the encoder's)")
+    parser.add_argument("--json", default="", help="write the result here")
+
+
+def _pulse_commands(rng: np.random.Generator) -> np.ndarray:
+    """One random body-frame motion pulse as 18-channel commands [18]."""
+    from c3jepa_ros.sim.control import allocate
+
+    direction = rng.normal(size=4)  # surge, sway, heave, yaw
+    direction /= np.linalg.norm(direction)
+    wrench = np.array([1400 * direction[0], 1000 * direction[1], 900 * direction[2], 0, 0, 450 * direction[3]])
+    cmd = np.zeros(18)
+    cmd[:12] = allocate(wrench)
+    cmd[12:] = [-1, 0, -1, -1, -1, 0]  # gripper held retracted and open (the reset pose)
+    return cmd
+
+
+def _sequence(pulse: np.ndarray, onset: int, rest: np.ndarray) -> np.ndarray:
+    seq = np.repeat(rest[None], HORIZON, 0)  # [F, 18]
+    seq[onset:onset + PULSE] = pulse
+    return seq
+
+
+def _relative_pose(world) -> np.ndarray:
+    from c3jepa_ros.sim.control import yaw_of
+
+    poses = world.poses()
+    return np.r_[poses["vehicle"][:3] - poses["target"][:3], yaw_of(poses["vehicle"][3:])]
+
+
+def _pose_distance(a: np.ndarray, b: np.ndarray) -> float:
+    dyaw = (a[3] - b[3] + np.pi) % (2 * np.pi) - np.pi
+    return float(np.linalg.norm(a[:3] - b[:3]) + 0.5 * abs(dyaw))
+
+
+def run_group(encoder: Any, predictor: Any, group: int, base_seed: int, image_size: int) -> dict[str, Any]:
+    """One matched-endpoint group: real endpoints, goal, predicted and encoded rankings."""
+    import torch
+
+    from c3jepa_ros.sim.world import SimWorld
+
+    seed = GROUP_SEED_OFFSET + base_seed * 1000 + group
+    rng = np.random.default_rng(seed)
+    world = SimWorld(seed=seed, image_size=image_size)
+    try:
+        world.reset()
+        target = world.poses()["target"][:3]
+        bearing = rng.uniform(-np.pi, np.pi)
+        distance = rng.uniform(1.6, 3.0)
+        start = target + np.array([distance * np.cos(bearing), distance * np.sin(bearing), 0.0])
+        start[2] = target[2] + rng.uniform(1.0, 1.8)
+        world.set_vehicle_pose(start, bearing + np.pi + rng.normal(0, 0.3))  # roughly facing the target
+        rest = np.zeros(18)
+        rest[12:] = [-1, 0, -1, -1, -1, 0]
+        # History: four encoded states under small recorded commands.
+        slot_state = encoder.init_state()
+        hist_states, hist_ctrl = [], []
+        for _ in range(predictor.history):
+            cmd = rest.copy()
+            cmd[:12] = np.clip(rng.normal(0, 0.08, 12), -1, 1)
+            frames = world.render()
+            tokens, _, _, slot_state = encoder.step(frames.rgb, np.ones(len(frames.rgb), bool), slot_state)
+            hist_states.append(np.asarray(tokens, np.float32))
+            hist_ctrl.append(cmd.astype(np.float32))
+            world.step(cmd)
+        # The last history command is the one in force at the last state; the plan replaces it.
+        start_state = world.get_state()
+        pulse = _pulse_commands(rng)
+        onsets = rng.choice(ONSETS, size=5, replace=False)
+        sequences = [_sequence(pulse, int(o), rest) for o in onsets]  # [5] x [F, 18]; 0 = reference
+        endpoints, end_tokens = [], []
+        for seq in sequences:
+            world.set_state(start_state)
+            branch_slots = slot_state
+            for k in range(HORIZON):
+                world.step(seq[k])
+                if k >= HORIZON - 3:  # encode the last steps so the slots are warmed on the endpoint
+                    frames = world.render()
+                    tokens, _, _, branch_slots = encoder.step(frames.rgb, np.ones(len(frames.rgb), bool),
+                                                              branch_slots)
+            endpoints.append(_relative_pose(world))
+            end_tokens.append(np.asarray(tokens, np.float32))
+    finally:
+        world.close()
+    goal = end_tokens[0]  # [5, D] encoded reference endpoint
+    true_dist = np.array([_pose_distance(endpoints[c], endpoints[0]) for c in range(1, 5)])  # [4]
+    cand = np.stack(sequences[1:]).astype(np.float32)  # [4, F, 18]
+    shuffled = np.stack([c[rng.permutation(HORIZON)] for c in cand])  # [4, F, 18] timing destroyed
+    hist = torch.from_numpy(np.stack(hist_states))[None]  # [1, H, 5, D]
+    hist_c = torch.from_numpy(np.stack(hist_ctrl))[None]  # [1, H, 18]
+    with torch.no_grad():
+        pred = predictor.rollout(hist, hist_c, torch.from_numpy(np.stack([cand, shuffled]))[None].flatten(1, 2))
+    pred = pred[0].reshape(2, 4, HORIZON, *goal.shape).numpy()  # [2, 4, F, 5, D]
+
+    def latent_cost(terminal: np.ndarray) -> np.ndarray:  # terminal [4, 5, D] -> [4]
+        return ((terminal[:, :2] - goal[None, :2]) ** 2).mean(axis=(1, 2))
+
+    scores = {"model": latent_cost(pred[0, :, -1]), "shuffled_control": latent_cost(pred[1, :, -1]),
+              "encoded_endpoint": latent_cost(np.stack(end_tokens[1:]))}
+    best = int(np.argmin(true_dist))
+    out = {"seed": seed, "true_distance": true_dist.tolist(), "best": best, "onsets": onsets.tolist()}
+    for name, score in scores.items():
+        pick = int(np.argmin(score))
+        out[name] = {"pick": pick, "top1": pick == best, "regret": float(true_dist[pick] - true_dist[best])}
+    out["chance"] = {"top1": 0.25, "regret": float(true_dist.mean() - true_dist[best])}
+    return out
+
+
+def summarize(groups: list[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
+    from c3jepa_ros.eval.stats import bootstrap_ci
+
+    summary: dict[str, Any] = {"groups": len(groups)}
+    for name in ("model", "shuffled_control", "encoded_endpoint", "chance"):
+        top1 = np.array([float(g[name]["top1"]) for g in groups])
+        regret = np.array([g[name]["regret"] for g in groups])
+        summary[name] = {"top1": float(top1.mean()), "regret_m": float(regret.mean())}
+        if name != "chance":
+            summary[name]["top1_ci95"] = list(bootstrap_ci(top1, seed=seed))
+        summary[name]["regret_ci95"] = list(bootstrap_ci(regret, seed=seed))
+    m = summary["model"]
+    summary["checks"] = {
+        "top1_at_least_0.55": m["top1"] >= 0.55,
+        "top1_ci_excludes_chance": m["top1_ci95"][0] > 0.25,
+        "regret_below_shuffled": m["regret_m"] < summary["shuffled_control"]["regret_m"],
+    }
+    return summary
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from c3jepa_ros.checkpoints import default_stem
+    from c3jepa_ros.model.encoder import load_encoder
+    from c3jepa_ros.model.predictor import load_predictor
+
+    torch.set_num_threads(2)
+    encoder = load_encoder(args.encoder or default_stem("encoder"))
+    predictor = load_predictor(args.predictor or default_stem("predictor"))
+    if predictor.encoder_model_id != encoder.model_id:
+        raise SystemExit(f"predictor was trained on encoder {predictor.encoder_model_id}, not {encoder.model_id}")
+    size = args.image_size or int(encoder.image_size[0])
+    groups = [run_group(encoder, predictor, g, args.seed, size)
+              for g in tqdm(range(args.groups), desc="ranking groups", unit="group")]
+    result = {"summary": summarize(groups, args.seed), "groups": groups,
+              "encoder_model_id": encoder.model_id, "predictor_model_id": predictor.model_id,
+              "command": f"c3jepa eval ranking --groups {args.groups} --seed {args.seed}"}
+    s = result["summary"]
+    print(json.dumps({k: s[k] for k in ("groups", "model", "shuffled_control", "encoded_endpoint", "chance", "checks")},
+                     indent=2))
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
