@@ -1,0 +1,157 @@
+"""rclpy glue shared by the nodes: QoS conversion (rosbags <-> rclpy) and message classes.
+
+rosbag2 stores the QoS each publisher *offered* (rosbags ``Qos``); replay offers it
+again, and the recorder writes the live publishers' offered QoS into the bag. The enum
+values of rosbags and rclpy are both the rmw values, so policies convert by value.
+Durations: rosbag2 writes "infinite" as (0x7FFFFFFF s, 0xFFFFFFFF ns) and rclpy's default
+(0 ns) means "use the DDS default", which is infinite for deadline/lifespan/lease.
+
+rclpy is imported lazily so that this module can be imported (and its rosbags half used)
+where ROS is not installed.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterable
+from typing import Any
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+_INF_SEC = 0x7FFFFFFF
+_INFINITE = QosTime(sec=_INF_SEC, nsec=0xFFFFFFFF)
+DEFAULT_DEPTH = 10
+
+
+def message_class(msgtype: str) -> type:
+    """rclpy message class for ``pkg/msg/Name`` (or ``pkg/Name``), imported from ``pkg.msg``.
+
+    rosidl_runtime_py is not assumed to be installed, so the generated module is imported
+    directly.
+    """
+    parts = msgtype.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f"message type must look like 'pkg/msg/Name', got {msgtype!r}")
+    package, kind, name = parts
+    try:
+        module = importlib.import_module(f"{package}.{kind}")
+        return getattr(module, name)
+    except (ImportError, AttributeError) as exc:
+        raise ImportError(f"cannot import rclpy message class {msgtype!r} ({exc}); is its package "
+                          "built and on PYTHONPATH (source tools/env.sh)?") from exc
+
+
+def _v(policy: Any) -> int:
+    """rmw value of a rosbags (plain Enum) or rclpy (IntEnum) policy, or of an int."""
+    return int(getattr(policy, "value", policy))
+
+
+def _duration_from_qostime(value: QosTime) -> Any:
+    from rclpy.duration import Duration
+
+    sec, nsec = int(value.sec), int(value.nsec)
+    if sec >= _INF_SEC or (sec == 0 and nsec == 0):
+        return Duration()  # DDS default == infinite
+    return Duration(seconds=sec, nanoseconds=nsec)
+
+
+def _qostime_from_duration(value: Any) -> QosTime:
+    ns = int(value.nanoseconds)
+    if ns <= 0 or ns >= 0x7FFFFFFFFFFFFFFF:
+        return _INFINITE
+    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def to_rclpy(qos: Qos) -> Any:
+    """rclpy ``QoSProfile`` equivalent to a rosbags ``Qos``."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+    history = HistoryPolicy(_v(qos.history)) if _v(qos.history) in (1, 2) else HistoryPolicy.KEEP_LAST
+    depth = _v(qos.depth) if _v(qos.depth) > 0 else DEFAULT_DEPTH  # rmw often reports depth 0
+    reliability = _v(qos.reliability)
+    durability = _v(qos.durability)
+    liveliness = _v(qos.liveliness)
+    return QoSProfile(
+        history=history,
+        depth=depth,
+        reliability=ReliabilityPolicy(reliability) if reliability in (1, 2) else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy(durability) if durability in (1, 2) else DurabilityPolicy.VOLATILE,
+        deadline=_duration_from_qostime(qos.deadline),
+        lifespan=_duration_from_qostime(qos.lifespan),
+        liveliness=LivelinessPolicy(liveliness) if liveliness in (1, 3) else LivelinessPolicy.AUTOMATIC,
+        liveliness_lease_duration=_duration_from_qostime(qos.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
+    )
+
+
+def from_rclpy(profile: Any) -> Qos:
+    """rosbags ``Qos`` equivalent to an rclpy ``QoSProfile`` (as written into a bag)."""
+    return Qos(
+        history=QosHistory(_v(profile.history)),
+        depth=_v(profile.depth),
+        reliability=QosReliability(_v(profile.reliability)),
+        durability=QosDurability(_v(profile.durability)),
+        deadline=_qostime_from_duration(profile.deadline),
+        lifespan=_qostime_from_duration(profile.lifespan),
+        liveliness=QosLiveliness(_v(profile.liveliness)),
+        liveliness_lease_duration=_qostime_from_duration(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def merge_offered(profiles: Iterable[Qos]) -> Qos | None:
+    """One profile compatible with every offered one (rosbag2's adaptive rule).
+
+    Reliable only if all publishers are reliable, transient-local only if all are; the
+    largest depth. Returns None for an empty list (caller picks a preset).
+    """
+    profiles = list(profiles)
+    if not profiles:
+        return None
+    first = profiles[0]
+    reliable = all(_v(p.reliability) == QosReliability.RELIABLE.value for p in profiles)
+    latched = all(_v(p.durability) == QosDurability.TRANSIENT_LOCAL.value for p in profiles)
+    return Qos(
+        history=QosHistory.KEEP_LAST,
+        depth=max(1, max(_v(p.depth) for p in profiles)),
+        reliability=QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        deadline=first.deadline,
+        lifespan=first.lifespan,
+        liveliness=first.liveliness,
+        liveliness_lease_duration=first.liveliness_lease_duration,
+        avoid_ros_namespace_conventions=first.avoid_ros_namespace_conventions,
+    )
+
+
+def sensor_qos(depth: int = 5) -> Any:
+    """Best-effort, volatile, keep-last (rclpy's qos_profile_sensor_data): cameras."""
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
+
+    profile = QoSProfile(**{k: getattr(qos_profile_sensor_data, k) for k in _FIELDS})
+    profile.depth = depth
+    return profile
+
+
+def reliable_qos(depth: int = DEFAULT_DEPTH, latched: bool = False) -> Any:
+    """Reliable, keep-last; ``latched`` adds transient-local durability (late joiners get the last)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def subscription_qos(offered: Iterable[Any], depth: int = DEFAULT_DEPTH) -> Any:
+    """rclpy subscription profile that matches every offered rclpy publisher profile."""
+    merged = merge_offered(from_rclpy(p) for p in offered)
+    if merged is None:
+        return reliable_qos(depth)
+    profile = to_rclpy(merged)
+    profile.depth = max(depth, profile.depth)
+    return profile
+
+
+_FIELDS = ("history", "depth", "reliability", "durability", "lifespan", "deadline", "liveliness",
+           "liveliness_lease_duration", "avoid_ros_namespace_conventions")

@@ -1,0 +1,188 @@
+"""``c3jepa record OUT --topics ...``: record live topics into an MCAP bag.
+
+Subscriptions are raw (CDR bytes straight into the bag, no decode). Topic types come
+from the ROS graph, so the recorder waits for discovery: ``wait_for_discovery`` polls the
+graph until every requested topic has a publisher (or the timeout passes), and a timer
+keeps polling afterwards, so a topic that appears later (e.g. a replay started after the
+recorder) is still picked up. The subscription QoS is chosen to match every publisher's
+offered QoS (best effort if any publisher is best effort, transient-local only if all
+are) with a deep history (100), so a briefly starved executor does not lose messages; the
+publishers' offered QoS is what the bag records.
+
+Log time is the receive time on the node's ROS clock: wall time, or the ``/clock`` time
+when the node runs with ``use_sim_time`` (before the first ``/clock`` message that clock
+reads 0; such messages are counted as ``before_clock``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from c3jepa_ros.data.bag import BagError, BagWriter
+from c3jepa_ros.nodes.qos import from_rclpy, merge_offered, message_class, subscription_qos
+
+
+class Recorder:
+    """Record ``topics`` seen by ``node`` into a new bag at ``out`` (spin the node yourself)."""
+
+    def __init__(self, node: Any, out: Path | str, topics: list[str], *, max_messages: int | None = None,
+                 poll_period: float = 0.1, depth: int = 100) -> None:
+        if not topics:
+            raise ValueError("Recorder needs at least one topic")
+        self.node = node
+        self.topics = list(dict.fromkeys(topics))
+        self.max_messages = max_messages
+        self.depth = depth
+        self.writer = BagWriter(out)
+        self.writer.open()
+        self.counts: dict[str, int] = {t: 0 for t in self.topics}
+        self.before_clock = 0
+        self.errors: list[str] = []
+        self._subs: dict[str, Any] = {}
+        self._lock = threading.Lock()  # writer and counters (executor thread vs close)
+        self._poll_lock = threading.Lock()  # timer and wait_for_discovery may poll at once
+        self._closed = False
+        self.done = threading.Event()  # set when max_messages is reached
+        self._timer = node.create_timer(poll_period, self.poll_discovery)
+
+    @property
+    def path(self) -> Path:
+        return self.writer.path
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def missing(self) -> list[str]:
+        """Requested topics not subscribed yet (no publisher seen)."""
+        return [t for t in self.topics if t not in self._subs]
+
+    def poll_discovery(self) -> list[str]:
+        """Subscribe to every requested topic that now has a publisher; returns the missing ones."""
+        with self._poll_lock:
+            return self._poll_locked()
+
+    def _poll_locked(self) -> list[str]:
+        if self._closed:
+            return []
+        graph = dict(self.node.get_topic_names_and_types())
+        for topic in self.missing():
+            types = graph.get(topic)
+            if not types:
+                continue
+            offered = [info.qos_profile for info in self.node.get_publishers_info_by_topic(topic)]
+            if not offered:
+                continue  # only subscribers so far: no type/QoS to match yet
+            if len(types) > 1:
+                self._error(f"{topic}: several types on the graph {types}; skipped")
+                self._subs[topic] = None
+                continue
+            msgtype = types[0]
+            try:
+                cls = message_class(msgtype)
+                with self._lock:
+                    self.writer.add_topic(topic, msgtype, merge_offered(from_rclpy(p) for p in offered))
+            except (ImportError, BagError, ValueError) as exc:
+                self._error(f"{topic}: cannot record {msgtype}: {exc}")
+                self._subs[topic] = None
+                continue
+            self._subs[topic] = self.node.create_subscription(
+                cls, topic, lambda data, t=topic: self._on_message(t, data),
+                subscription_qos(offered, self.depth), raw=True)
+            self.node.get_logger().info(f"recording {topic} [{msgtype}]")
+        return self.missing()
+
+    def wait_for_discovery(self, timeout: float) -> list[str]:
+        """Poll the graph until all topics are subscribed or ``timeout`` s pass; returns the missing."""
+        deadline = time.monotonic() + timeout
+        while self.poll_discovery() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        return self.missing()
+
+    def _error(self, text: str) -> None:
+        self.errors.append(text)
+        self.node.get_logger().error(text)
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        t_ns = self.node.get_clock().now().nanoseconds
+        with self._lock:
+            if self._closed or self.done.is_set():
+                return
+            if t_ns == 0:
+                self.before_clock += 1
+            self.writer.write_raw(topic, data, t_ns)
+            self.counts[topic] += 1
+            if self.max_messages is not None and self.total >= self.max_messages:
+                self.done.set()
+
+    def close(self) -> dict[str, Any]:
+        """Stop recording, close the bag (idempotent) and return a summary."""
+        with self._poll_lock, self._lock:
+            if not self._closed:
+                self._closed = True
+                self.node.destroy_timer(self._timer)
+                for sub in self._subs.values():
+                    if sub is not None:
+                        self.node.destroy_subscription(sub)
+                self.writer.close()
+        return {"bag": str(self.path), "messages": self.total, "topics": dict(self.counts),
+                "never_seen": self.missing(), "before_clock": self.before_clock, "errors": list(self.errors)}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("out", type=Path, help="output bag directory (must not exist)")
+    parser.add_argument("--topics", nargs="+", required=True, help="topics to record")
+    parser.add_argument("--duration", type=float, default=None, help="stop after S seconds (wall time)")
+    parser.add_argument("--max-messages", type=int, default=None, help="stop after N messages in total")
+    parser.add_argument("--discovery-timeout", type=float, default=5.0,
+                        help="seconds to wait for the topics' publishers before starting the clock "
+                             "(topics appearing later are still recorded)")
+    parser.add_argument("--use-sim-time", action="store_true", help="log time from /clock")
+
+
+def main(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.signals import SignalHandlerOptions
+
+    # Own SIGINT/SIGTERM handling: a KeyboardInterrupt ends the loop and the bag is closed.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    node = rclpy.create_node("c3jepa_record", parameter_overrides=[
+        Parameter("use_sim_time", Parameter.Type.BOOL, bool(args.use_sim_time))])
+    try:
+        recorder = Recorder(node, args.out, args.topics, max_messages=args.max_messages)
+    except BagError as exc:
+        print(f"c3jepa record: {exc}", file=sys.stderr)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        missing = recorder.wait_for_discovery(args.discovery_timeout)
+        if missing:
+            node.get_logger().warning(f"no publisher yet for {missing}; still waiting for them while recording")
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        while not recorder.done.is_set() and (deadline is None or time.monotonic() < deadline):
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        summary = recorder.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(f"recorded {summary['messages']} messages into {summary['bag']}")
+    for topic, n in summary["topics"].items():
+        print(f"  {topic}  {n}")
+    if summary["never_seen"]:
+        print(f"  never seen: {summary['never_seen']}")
+    return 1 if summary["errors"] else 0

@@ -1,0 +1,209 @@
+"""``c3jepa replay BAG``: publish a rosbag2 recording onto the live ROS graph.
+
+The CDR bytes of the bag are published unchanged (no decode/re-encode), each topic with
+the QoS its publisher offered when it was recorded. Timing: message i is due at
+``start + (t_i - t_0) / rate`` on a monotonic clock fixed when playback starts, so
+scheduling errors do not accumulate over a long bag. ``/clock`` (rosgraph_msgs/Clock)
+carries the bag time: before each message and at ``clock_rate`` Hz in between, so nodes
+with ``use_sim_time`` follow the bag. There is no rosbag2 wheel for Jazzy on PyPI; this
+is the project's replacement for ``ros2 bag play``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from c3jepa_ros.data.bag import BagError, BagReader
+from c3jepa_ros.nodes.qos import merge_offered, message_class, reliable_qos, to_rclpy
+
+CLOCK_TOPIC = "/clock"
+SETTLE_S = 0.3  # after subscribers matched: time for the reverse match (see replay_bag)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("bag", type=Path, help="rosbag2 directory (MCAP or sqlite3)")
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end until Ctrl-C")
+    parser.add_argument("--clock", action=argparse.BooleanOptionalAction, default=True,
+                        help="publish /clock at the bag time (default on)")
+    parser.add_argument("--clock-rate", type=float, default=50.0, help="/clock rate between messages (Hz)")
+    parser.add_argument("--topics", nargs="+", default=None, help="only these topics (default all)")
+    parser.add_argument("--start-delay", type=float, default=0.0,
+                        help="seconds to wait after creating the publishers (lets subscribers discover them)")
+    parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="S",
+                        help="wait up to S seconds until every topic has a subscriber")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _sleep_until(deadline: float, stop_event: threading.Event | None) -> bool:
+    """Sleep until monotonic ``deadline``; False if stop_event was set meanwhile."""
+    remaining = deadline - time.monotonic()
+    if stop_event is None:
+        if remaining > 0:
+            time.sleep(remaining)
+        return True
+    if remaining > 0:
+        return not stop_event.wait(remaining)
+    return not stop_event.is_set()
+
+
+def _due(pass_start: float, t_ns: int, bag_t0: int, rate: float) -> float:
+    """Monotonic time at which bag time ``t_ns`` is due in the pass started at ``pass_start``."""
+    return pass_start + (t_ns - bag_t0) / 1e9 / rate
+
+
+def _wait_for_subscribers(publishers: dict[str, Any], timeout: float, stop_event) -> list[str]:
+    """Wait until each publisher has a matched subscription; returns the topics still without."""
+    deadline = time.monotonic() + timeout
+    while True:
+        lonely = [t for t, p in publishers.items() if p.get_subscription_count() == 0]
+        if not lonely or time.monotonic() >= deadline:
+            return lonely
+        if not _sleep_until(time.monotonic() + 0.02, stop_event):
+            return lonely
+
+
+def replay_bag(path: Path | str, rate: float = 1.0, loop: bool = False, node: Any = None,
+               stop_event: threading.Event | None = None, progress: bool = True, *,
+               topics: list[str] | None = None, clock: bool = True, clock_rate: float = 50.0,
+               start_delay: float = 0.0, wait_for_subscribers: float = 0.0) -> dict[str, Any]:
+    """Publish a bag on ``node`` (a private one if None) and return a summary dict.
+
+    Stops at the end (or never with ``loop``), when ``stop_event`` is set or on Ctrl-C.
+    Summary: ``messages``, ``topics`` (count per topic), ``loops``, ``wall_s``,
+    ``bag_duration_s``, ``lag_ms`` (median/max lateness of publishes against schedule),
+    ``no_subscriber`` (topics that had none when playback started), ``stopped``.
+    """
+    import rclpy
+
+    if rate <= 0:
+        raise ValueError(f"rate must be > 0, got {rate}")
+    path = Path(path)
+    own_init = own_node = False
+    if node is None:
+        if not rclpy.ok():
+            from rclpy.signals import SignalHandlerOptions
+
+            # Python's own SIGINT handling: Ctrl-C raises KeyboardInterrupt here, the loop
+            # ends cleanly and the summary is still returned.
+            rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+            own_init = True
+        node = rclpy.create_node("c3jepa_replay")
+        own_node = True
+    bag = BagReader(path)
+    publishers: dict[str, Any] = {}
+    clock_pub = None
+    summary: dict[str, Any] = {"bag": str(path), "rate": rate, "messages": 0, "topics": {}, "loops": 0,
+                               "stopped": False}
+    bar = None
+    lags: list[float] = []  # publish time - due time (s)
+    wall_start: float | None = None
+    try:
+        info = bag.topics()
+        selected = sorted(info) if topics is None else list(topics)
+        bag.require(selected)
+        for topic in selected:
+            merged = merge_offered(info[topic].qos)
+            qos = to_rclpy(merged) if merged is not None else reliable_qos()
+            publishers[topic] = node.create_publisher(message_class(info[topic].msgtype), topic, qos)
+        if clock:
+            clock_cls = message_class("rosgraph_msgs/msg/Clock")
+            clock_pub = node.create_publisher(clock_cls, CLOCK_TOPIC, reliable_qos(1))
+            time_cls = message_class("builtin_interfaces/msg/Time")
+        summary["topics"] = {t: 0 for t in selected}
+        summary["no_subscriber"] = []
+        if wait_for_subscribers > 0:
+            summary["no_subscriber"] = _wait_for_subscribers(publishers, wait_for_subscribers, stop_event)
+            # The publisher sees the match before the subscriber has matched it back; with
+            # volatile durability anything sent in between is lost, so let discovery settle.
+            start_delay = max(start_delay, SETTLE_S)
+        if start_delay > 0 and not _sleep_until(time.monotonic() + start_delay, stop_event):
+            summary["stopped"] = True
+            return summary
+
+        def publish_clock(t_ns: int) -> None:
+            clock_pub.publish(clock_cls(clock=time_cls(sec=t_ns // 1_000_000_000, nanosec=t_ns % 1_000_000_000)))
+
+        per_pass = sum(info[t].count for t in selected)
+        bar = tqdm(total=per_pass, desc=f"replay {path.name}", unit="msg", disable=not progress,
+                   file=sys.stderr, leave=False)
+        # /clock ticks live on the bag time axis (integers), so they never pass a message
+        tick_ns = int(round(rate * 1e9 / clock_rate)) if clock_rate > 0 else 0
+        wall_start = time.monotonic()
+        bag_t0 = bag.start_ns
+        while True:
+            pass_start = time.monotonic()
+            next_tick = bag_t0
+            for topic, _, t_ns, data in bag.raw_messages(selected):
+                due = _due(pass_start, t_ns, bag_t0, rate)
+                while clock_pub is not None and tick_ns and next_tick < t_ns:
+                    if not _sleep_until(_due(pass_start, next_tick, bag_t0, rate), stop_event):
+                        summary["stopped"] = True
+                        break
+                    publish_clock(next_tick)
+                    next_tick += tick_ns
+                if summary["stopped"] or not _sleep_until(due, stop_event) or not node.context.ok():
+                    summary["stopped"] = True  # stop_event set or the context was shut down
+                    break
+                if clock_pub is not None:
+                    publish_clock(t_ns)
+                    while tick_ns and next_tick <= t_ns:
+                        next_tick += tick_ns
+                publishers[topic].publish(bytes(data))
+                lags.append(time.monotonic() - due)
+                summary["topics"][topic] += 1
+                summary["messages"] += 1
+                bar.update(1)
+            summary["loops"] += 1
+            if summary["stopped"] or not loop:
+                break
+            bar.reset()
+    except KeyboardInterrupt:
+        summary["stopped"] = True
+    finally:
+        if bar is not None:
+            bar.close()
+        summary["wall_s"] = 0.0 if wall_start is None else time.monotonic() - wall_start
+        summary["bag_duration_s"] = (bag.end_ns - bag.start_ns) / 1e9
+        bag.close()
+        for pub in list(publishers.values()) + ([clock_pub] if clock_pub is not None else []):
+            node.destroy_publisher(pub)
+        if own_node:
+            node.destroy_node()
+        if own_init:
+            rclpy.try_shutdown()
+    lag_values = lags or [0.0]
+    summary["lag_ms"] = {"median": statistics.median(lag_values) * 1e3, "max": max(lag_values) * 1e3}
+    return summary
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = [f"replayed {summary['messages']} messages from {summary['bag']} in {summary['wall_s']:.2f} s "
+             f"(bag {summary['bag_duration_s']:.2f} s, rate {summary['rate']}, loops {summary['loops']}"
+             f"{', stopped' if summary['stopped'] else ''}); publish lag median "
+             f"{summary['lag_ms']['median']:.2f} ms, max {summary['lag_ms']['max']:.2f} ms"]
+    width = max((len(t) for t in summary["topics"]), default=0)
+    lines += [f"  {t:<{width}}  {n}" for t, n in summary["topics"].items()]
+    if summary.get("no_subscriber"):
+        lines.append(f"  no subscriber when playback started: {summary['no_subscriber']}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        summary = replay_bag(args.bag, rate=args.rate, loop=args.loop, progress=not args.no_progress,
+                             topics=args.topics, clock=args.clock, clock_rate=args.clock_rate,
+                             start_delay=args.start_delay, wait_for_subscribers=args.wait_for_subscribers)
+    except (BagError, ValueError, ImportError) as exc:
+        print(f"c3jepa replay: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(summary))
+    return 0
