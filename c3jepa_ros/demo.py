@@ -145,7 +145,8 @@ def main(args: argparse.Namespace) -> int:
         _wait_for_graph({"encoder subscribed": ("sub", "/rov/camera/rear/image_raw", 1),
                          "mpc subscribed": ("sub", "/ocpd/state", 1),
                          "mpc publishing": ("pub", "/mpc/ranked_candidates", 1)}, procs, timeout=180)
-        procs["record"] = _spawn(["record", str(run_bag), "--topics", *OUTPUT_TOPICS], env, out / "record.log")
+        procs["record"] = _spawn(["record", str(run_bag), "--use-sim-time", "--topics", *OUTPUT_TOPICS], env,
+                                 out / "record.log")
         _wait_for_graph({"recorder subscribed": ("sub", "/mpc/setpoint", 1)}, procs, timeout=60)
         print("[demo] nodes up; replaying", flush=True)
         replay = subprocess.run([sys.executable, "-m", "c3jepa_ros.cli", "replay", str(bag), "--rate", str(args.rate)],
