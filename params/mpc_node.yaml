@@ -12,3 +12,8 @@ mpc_node:
     goal_bag: ""               # optional bag with /ocpd/state to take the goal from
     goal_frame: last           # last | index:N | time:S | phase:NAME
     torch_threads: 1
+    setpoint_lower: -1.0       # command saturation used by the OSQP setpoint (all 18 channels)
+    setpoint_upper: 1.0
+    thruster_rate_limit: 0.4   # max change per state step, normalised units
+    gripper_rate_limit: 0.25
+    command_out_of_range: reject   # reject | clip: what an input command outside [-1, 1] does

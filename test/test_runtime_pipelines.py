@@ -162,3 +162,52 @@ def test_out_of_range_commands_are_clipped_and_counted():
     run_states(pipe, [0, 0.25, 0.5, 0.75])
     assert planner.calls[0][1][-1, 12] == 1.0  # the clipped command is what the history holds
     assert pipe.counts["commands_clipped"] == 1
+
+
+def test_bad_command_blocks_plans_until_a_valid_one():
+    planner, pipe = make_mpc()
+    run_states(pipe, [0, 0.25, 0.5, 0.75])
+    assert len(planner.calls) == 1
+    pipe.on_command("thrusters", [float("nan")] * 12)
+    faults = run_states(pipe, [1.0, 1.25])
+    assert all(isinstance(r, Fault) and r.reason == "bad_command" and "non-finite" in r.detail for r in faults)
+    assert len(planner.calls) == 1 and len(pipe.history) == 0  # history held unknown commands
+    assert pipe.on_command("thrusters", [0.2] * 12) is None
+    results = run_states(pipe, [1.5, 1.75, 2.0, 2.25])
+    assert [isinstance(r, Fault) for r in results] == [True, True, True, False]
+    assert "after bad_command" in results[0].detail and results[0].cause.startswith("bad_command")
+    assert np.allclose(planner.calls[-1][1][:, :12], 0.2)
+
+
+def test_reject_policy_refuses_out_of_range_commands():
+    planner = FakePlanner()
+    pipe = MpcPipeline(planner, "enc123", out_of_range="reject")
+    pipe.set_goal(np.zeros((5, 128), np.float32), "test")
+    assert "rejected" in pipe.on_command("gripper", [3.0, 0, 0, 0, 0, 0])
+    assert pipe.command[12] == 0.0 and pipe.counts["commands_rejected_range"] == 1
+    results = run_states(pipe, [0, 0.25, 0.5, 0.75])
+    assert all(r.reason == "bad_command" for r in results) and not planner.calls
+    with pytest.raises(ValueError, match="out_of_range"):
+        MpcPipeline(planner, "enc123", out_of_range="ignore")
+
+
+def test_failed_setpoint_qp_is_a_fault_but_ranking_is_returned():
+    planner, pipe = make_mpc()
+    planner.plan = lambda *a, **k: SimpleNamespace(deadline_overrun=False, setpoint_status="infeasible",
+                                                   solver_status="primal infeasible", latency_s=0.01)
+    results = run_states(pipe, [0, 0.25, 0.5, 0.75])
+    result = results[-1]
+    assert not isinstance(result, Fault) and not MpcPipeline.setpoint_ok(result)
+    assert pipe.last_fault.reason == "setpoint_infeasible" and "primal infeasible" in pipe.last_fault.detail
+    assert pipe.counts["qp_fallbacks"] == 1
+
+
+def test_add_state_snapshots_and_every_state_enters_the_history():
+    planner, pipe = make_mpc()
+    reqs = [pipe.add_state(int(t * NS), np.full((5, 128), t, np.float32), "enc123", int(t * NS))
+            for t in (0, 0.25, 0.5, 0.75, 1.0)]
+    assert [isinstance(r, Fault) for r in reqs] == [True, True, True, False, False]
+    assert not planner.calls  # add_state never plans
+    np.testing.assert_allclose(reqs[-1].states[:, 0, 0], [0.25, 0.5, 0.75, 1.0])
+    pipe.plan(reqs[-1])
+    assert planner.calls[0][0] == (4, 5, 128)

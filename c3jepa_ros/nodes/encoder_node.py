@@ -25,12 +25,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--params-file", default="", help="ROS parameter YAML (default params/encoder_node.yaml)")
 
 
-def _make_node(overrides: dict[str, Any]):
-    import rclpy
+def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = None, context: Any = None):
+    """Build the node. ``overrides["checkpoint"]`` (CLI) wins over the parameter;
+    ``parameters`` are ROS parameter overrides (in-process use, tests); ``context`` an rclpy Context."""
     from c3jepa_msgs.msg import OcpdState
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.node import Node
-    from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import CompressedImage, Image
 
     from c3jepa_ros.data.images import ImageError, decode_image, encode_image
@@ -44,7 +46,8 @@ def _make_node(overrides: dict[str, Any]):
 
     class EncoderNode(Node):
         def __init__(self) -> None:
-            super().__init__(NODE_NAME)
+            super().__init__(NODE_NAME, context=context,
+                             parameter_overrides=[Parameter(k, value=v) for k, v in (parameters or {}).items()])
             p = lambda *a, **k: declare(self, *a, **k)  # noqa: E731
             self.cameras = list(p("cameras", ["front", "right", "bottom", "rear"], "camera names, encoder order"))
             topic_fmt = p("image_topic", "/rov/camera/{camera}/image_raw", "camera topic; {camera} is replaced")
@@ -66,7 +69,15 @@ def _make_node(overrides: dict[str, Any]):
 
             torch.set_num_threads(int(threads))
             self.encoder = load_encoder(checkpoint or default_stem("encoder"))
-            h, w = self.encoder.image_size
+            if len(self.cameras) != len(self.encoder.cameras):
+                raise ValueError(f"encoder_node: parameter cameras {self.cameras} has {len(self.cameras)} entries; "
+                                 f"encoder {self.encoder.model_id} was trained on {self.encoder.cameras}")
+            if self.cameras != self.encoder.cameras:  # renamed rig: order is what binds views to the model
+                self.get_logger().warning(f"camera names {self.cameras} differ from the encoder's "
+                                          f"{self.encoder.cameras}; views are matched by position")
+            # The backbone resizes any input, but the model saw only its input size in training:
+            # other sizes are refused unless image_width/height say what the rig sends.
+            h, w = self.encoder.backbone.input_size
             self.expected_size = (height or h, width or w)
             self.pipeline = EncoderPipeline(self.encoder, self.cameras, state_dt=state_dt, slop=slop,
                                             queue_size=queue_size, max_wait=max_wait)
@@ -74,6 +85,10 @@ def _make_node(overrides: dict[str, Any]):
             self.received = {c: 0 for c in self.cameras}
             self.last_stamp: dict[str, int | None] = {c: None for c in self.cameras}
             self.last_error = ""
+            self.last_error_at = float("-inf")  # monotonic s of the last bad image
+            self.last_rx = float("-inf")  # monotonic s of the last good image, any camera
+            # A bad image keeps the status at WARN this long (counts stay in the values).
+            self.error_hold_s = max(5.0, 2 * diag_period)
             self.latency = RollingStats()
 
             self.state_pub = self.create_publisher(OcpdState, "/ocpd/state", QoSProfile(depth=10))
@@ -102,10 +117,11 @@ def _make_node(overrides: dict[str, Any]):
                     rgb = decode_image(msg, topic=topic, t_ns=t_ns, expected_size=self.expected_size)
                 except ImageError as exc:
                     self.bad_images[cam] += 1
-                    self.last_error = str(exc)
+                    self.last_error, self.last_error_at = str(exc), time.monotonic()
                     self.get_logger().warning(str(exc), throttle_duration_sec=5.0)
                     return
                 self.last_stamp[cam] = t_ns
+                self.last_rx = time.monotonic()
                 self.pipeline.add_image(index, t_ns, rgb)
             return callback
 
@@ -143,10 +159,13 @@ def _make_node(overrides: dict[str, Any]):
             level, message = DiagnosticStatus.OK, "ok"
             if silent:
                 level, message = DiagnosticStatus.WARN, f"camera(s) missing or late: {silent}; state degraded"
-            if sum(self.bad_images.values()) and self.last_error:
+            if self.last_error and time.monotonic() - self.last_error_at < self.error_hold_s:
                 level, message = DiagnosticStatus.WARN, f"{message}; last bad input: {self.last_error}"
+            quiet_s = time.monotonic() - self.last_rx
             if newest is None:
                 level, message = DiagnosticStatus.WARN, "no camera images received yet"
+            elif quiet_s > 4 * self.pipeline.state_dt_ns / 1e9:
+                level, message = DiagnosticStatus.ERROR, f"no valid camera image for {quiet_s:.1f} s; no states"
             values = {"encoder_model_id": self.encoder.model_id, "backbone_id": self.encoder.backbone_id,
                       "received": self.received, "bad_images": self.bad_images, "missing_cameras": ",".join(silent),
                       "latency_ms": self.latency.summary(1e3), **diag}

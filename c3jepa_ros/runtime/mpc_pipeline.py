@@ -1,14 +1,25 @@
 """Core of mpc_node: state history, command validation, faults, and the call to the planner.
 
 ``on_command`` keeps the current 18-channel command (zero-order hold, as in training);
-``on_state`` appends (state, command in effect) to a 4-state history and plans when the
-history is complete, contiguous, fresh and from the encoder the predictor was trained on.
+``add_state`` appends (state, command in effect) to a 4-state history and, when the
+history is complete, contiguous, fresh, from the encoder the predictor was trained on and
+driven by valid commands, returns a ``PlanRequest`` (a snapshot); ``plan`` runs the
+planner on it. The node calls ``add_state`` for every state (so the history never misses
+one) and ``plan`` only for the freshest request. ``on_state`` does both in one call.
 Anything else yields no setpoint and a ``Fault`` with a reason the node reports in
 /diagnostics; nothing here raises on bad input.
+
+Commands: a non-finite or wrong-length command message is ignored (the previous values
+are held for the record) and, because the vehicle's real command is then unknown, marks
+that command input as faulty until the next valid message on it: states in between are
+not planned from and restart the history. An out-of-range command is clipped to [-1, 1]
+(``out_of_range="clip"``) or treated like a non-finite one (``"reject"``, mpc_node's
+default: a value outside the normalised range means a misconfigured upstream).
 """
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -19,35 +30,57 @@ from c3jepa_ros.runtime.stats import RateMeter, RollingStats
 
 NS = 1_000_000_000
 N_THRUSTERS, N_GRIPPER = 12, 6
+OUT_OF_RANGE_POLICIES = ("clip", "reject")
 
 
 @dataclass
 class Fault:
-    reason: str  # stale_state | history_gap | warming_up | model_mismatch | no_goal | bad_state | clock_reset
+    # stale_state | history_gap | warming_up | model_mismatch | no_goal | bad_state | clock_reset
+    # | bad_command | setpoint_infeasible | setpoint_solver_failed | setpoint_non_finite
+    reason: str
     detail: str
+    cause: str = ""  # for warming_up after a restart: the fault that restarted the history
+
+
+@dataclass
+class PlanRequest:
+    """Snapshot of everything one plan needs (taken under the pipeline lock)."""
+
+    stamp_ns: int
+    states: np.ndarray  # [H, 5, D] float32
+    controls: np.ndarray  # [H, 18] float32, command in effect at each history state
+    command: np.ndarray  # [18] float32, current command
+    goal: np.ndarray  # [5, D] float32
+    now_ns: int
 
 
 class MpcPipeline:
     def __init__(self, planner: Any, encoder_model_id: str, state_dt: float = 0.25, history: int = 4,
-                 stale_after: float = 1.0, gap_factor: float = 1.6) -> None:
+                 stale_after: float = 1.0, gap_factor: float = 1.6, out_of_range: str = "clip") -> None:
+        if out_of_range not in OUT_OF_RANGE_POLICIES:
+            raise ValueError(f"out_of_range must be one of {OUT_OF_RANGE_POLICIES}, got {out_of_range!r}")
         self.planner = planner
         self.encoder_model_id = encoder_model_id
         self.state_dt_ns = int(round(state_dt * NS))
         self.history_len = history
         self.stale_ns = int(round(stale_after * NS))
         self.gap_ns = int(round(gap_factor * state_dt * NS))
+        self.out_of_range = out_of_range
         self.history: deque[tuple[int, np.ndarray, np.ndarray]] = deque(maxlen=history)
         self.command = np.zeros(N_THRUSTERS + N_GRIPPER, np.float32)  # [18] current command
+        self.command_faults: dict[str, str] = {}  # input kind -> why its current value is unknown
         self.goal: np.ndarray | None = None  # [5, D]
         self.goal_source = ""
         self.latest_tokens: np.ndarray | None = None
         self.counts = {"states": 0, "plans": 0, "overruns": 0, "qp_fallbacks": 0,
                        "commands": 0, "commands_rejected_nan": 0, "commands_clipped": 0,
-                       "commands_bad_length": 0}
+                       "commands_rejected_range": 0, "commands_bad_length": 0}
         self.faults: dict[str, int] = {}
         self.last_fault: Fault | None = None
+        self._restart_cause = ""  # why the history was last restarted ("" at start-up)
         self.plan_time = RollingStats()
         self.plan_rate = RateMeter()
+        self._lock = threading.RLock()  # callbacks (commands, goal) vs the planning thread
 
     # -- inputs -----------------------------------------------------------------------
     def on_command(self, kind: str, values: Any) -> str | None:
@@ -55,82 +88,144 @@ class MpcPipeline:
         warning string when the message was rejected or clipped."""
         n, offset = (N_THRUSTERS, 0) if kind == "thrusters" else (N_GRIPPER, N_THRUSTERS)
         data = np.asarray(values, dtype=np.float64)
-        self.counts["commands"] += 1
-        if data.shape != (n,):
-            self.counts["commands_bad_length"] += 1
-            return f"{kind} command has {data.size} channels, expected {n}: ignored"
-        if not np.isfinite(data).all():
-            self.counts["commands_rejected_nan"] += 1
-            return f"{kind} command has non-finite values {data.tolist()}: ignored, previous command held"
-        warning = None
-        if np.abs(data).max() > 1.0:
-            self.counts["commands_clipped"] += 1
-            warning = f"{kind} command outside [-1, 1] (max |u| = {np.abs(data).max():.3g}): clipped"
-            data = np.clip(data, -1.0, 1.0)
-        self.command[offset:offset + n] = data
-        return warning
+        with self._lock:
+            self.counts["commands"] += 1
+            if data.shape != (n,):
+                self.counts["commands_bad_length"] += 1
+                return self._command_fault(kind, f"{kind} command has {data.size} channels, expected {n}: ignored")
+            if not np.isfinite(data).all():
+                self.counts["commands_rejected_nan"] += 1
+                return self._command_fault(kind, f"{kind} command has non-finite values {data.tolist()}: ignored")
+            warning = None
+            peak = float(np.abs(data).max())
+            if peak > 1.0:
+                if self.out_of_range == "reject":
+                    self.counts["commands_rejected_range"] += 1
+                    return self._command_fault(kind, f"{kind} command outside [-1, 1] (max |u| = {peak:.3g}): "
+                                                     f"rejected")
+                self.counts["commands_clipped"] += 1
+                warning = f"{kind} command outside [-1, 1] (max |u| = {peak:.3g}): clipped"
+                data = np.clip(data, -1.0, 1.0)
+            self.command[offset:offset + n] = data
+            self.command_faults.pop(kind, None)
+            return warning
+
+    def _command_fault(self, kind: str, message: str) -> str:
+        self.command_faults[kind] = message
+        return message
 
     def set_goal(self, tokens: np.ndarray, source: str) -> None:
         tokens = np.asarray(tokens, np.float32)
         if not np.isfinite(tokens).all():
             raise ValueError("goal state has non-finite tokens")
-        self.goal, self.goal_source = tokens, source
+        with self._lock:
+            self.goal, self.goal_source = tokens, source
+            self._reset_planner()  # the warm start aimed at the old goal
 
     def capture_goal(self) -> bool:
-        if self.latest_tokens is None:
-            return False
-        self.set_goal(self.latest_tokens.copy(), "captured")
-        return True
+        with self._lock:
+            if self.latest_tokens is None:
+                return False
+            self.set_goal(self.latest_tokens.copy(), "captured")
+            return True
+
+    def _reset_planner(self) -> None:
+        reset = getattr(self.planner, "reset", None)
+        if callable(reset):
+            reset()
 
     def _fault(self, reason: str, detail: str) -> Fault:
         self.faults[reason] = self.faults.get(reason, 0) + 1
         self.last_fault = Fault(reason, detail)
         return self.last_fault
 
-    def on_state(self, stamp_ns: int, tokens: np.ndarray, model_id: str, now_ns: int,
-                 deadline_s: float | None = None) -> Any:
-        """Returns the planner's result, or a Fault (no setpoint must be published)."""
-        self.counts["states"] += 1
-        if model_id != self.encoder_model_id:
-            return self._fault("model_mismatch", f"state from encoder {model_id!r}, predictor trained on "
-                                                 f"{self.encoder_model_id!r}")
-        tokens = np.asarray(tokens, np.float32)
-        if not np.isfinite(tokens).all():
-            return self._fault("bad_state", "state tokens are not finite")
-        self.latest_tokens = tokens
-        if now_ns - stamp_ns > self.stale_ns:
-            return self._fault("stale_state", f"state is {(now_ns - stamp_ns) / 1e9:.2f} s old "
-                                              f"(limit {self.stale_ns / 1e9:.2f} s)")
-        if self.history:
-            last = self.history[-1][0]
-            if stamp_ns <= last:
-                self.history.clear()
-                self.history.append((stamp_ns, tokens, self.command.copy()))
-                return self._fault("clock_reset", "state stamp went backwards; history restarted")
-            if stamp_ns - last > self.gap_ns:
-                self.history.clear()
-                self.history.append((stamp_ns, tokens, self.command.copy()))
-                return self._fault("history_gap", f"{(stamp_ns - last) / 1e9:.2f} s since the previous state "
-                                                  f"(> {self.gap_ns / 1e9:.2f} s); history restarted")
-        self.history.append((stamp_ns, tokens, self.command.copy()))
-        if len(self.history) < self.history_len:
-            return self._fault("warming_up", f"{len(self.history)}/{self.history_len} states in history")
-        if self.goal is None:
-            return self._fault("no_goal", "no goal set (goal topic, capture service or goal_bag parameter)")
-        states = np.stack([h[1] for h in self.history])  # [H, 5, D]
-        controls = np.stack([h[2] for h in self.history])  # [H, 18]
+    def _restart_history(self, entry: tuple[int, np.ndarray, np.ndarray] | None, cause: str) -> None:
+        self._restart_cause = cause
+        self.history.clear()
+        if entry is not None:
+            self.history.append(entry)
+        self._reset_planner()
+
+    # -- states -------------------------------------------------------------------------
+    def add_state(self, stamp_ns: int, tokens: np.ndarray, model_id: str, now_ns: int) -> PlanRequest | Fault:
+        """Record one state; a PlanRequest when a plan may be made from it, else the Fault."""
+        with self._lock:
+            self.counts["states"] += 1
+            if model_id != self.encoder_model_id:
+                return self._fault("model_mismatch", f"state from encoder {model_id!r}, predictor trained on "
+                                                     f"{self.encoder_model_id!r}")
+            tokens = np.asarray(tokens, np.float32)
+            if not np.isfinite(tokens).all():
+                return self._fault("bad_state", "state tokens are not finite")
+            self.latest_tokens = tokens
+            if now_ns - stamp_ns > self.stale_ns:
+                return self._fault("stale_state", f"state is {(now_ns - stamp_ns) / 1e9:.2f} s old "
+                                                  f"(limit {self.stale_ns / 1e9:.2f} s)")
+            if self.command_faults:
+                detail = "; ".join(self.command_faults.values())
+                self._restart_history(None, f"bad_command: {detail}")  # commands in force unknown
+                return self._fault("bad_command", detail)
+            entry = (stamp_ns, tokens, self.command.copy())
+            if self.history:
+                last = self.history[-1][0]
+                if stamp_ns <= last:
+                    detail = "state stamp went backwards; history restarted"
+                    self._restart_history(entry, f"clock_reset: {detail}")
+                    return self._fault("clock_reset", detail)
+                if stamp_ns - last > self.gap_ns:
+                    detail = (f"{(stamp_ns - last) / 1e9:.2f} s since the previous state "
+                              f"(> {self.gap_ns / 1e9:.2f} s); history restarted")
+                    self._restart_history(entry, f"history_gap: {detail}")
+                    return self._fault("history_gap", detail)
+            self.history.append(entry)
+            if len(self.history) < self.history_len:
+                fault = self._fault("warming_up", f"{len(self.history)}/{self.history_len} states in history"
+                                    + (f" after {self._restart_cause}" if self._restart_cause else ""))
+                fault.cause = self._restart_cause
+                return fault
+            if self.goal is None:
+                return self._fault("no_goal", "no goal set (goal topic, capture service or goal_bag parameter)")
+            return PlanRequest(stamp_ns=stamp_ns, states=np.stack([h[1] for h in self.history]),  # [H, 5, D]
+                               controls=np.stack([h[2] for h in self.history]),  # [H, 18]
+                               command=self.command.copy(), goal=self.goal.copy(), now_ns=now_ns)
+
+    def plan(self, request: PlanRequest, deadline_s: float | None = None) -> Any:
+        """Run the planner on a request. The result's setpoint may be published only when
+        ``setpoint_ok(result)``; otherwise ``last_fault`` says why."""
         deadline = self.state_dt_ns / NS if deadline_s is None else deadline_s
-        result = self.planner.plan(states, controls, self.command.copy(), self.goal, deadline_s=deadline)
-        self.counts["plans"] += 1
-        self.counts["overruns"] += int(bool(getattr(result, "deadline_overrun", False)))
-        self.counts["qp_fallbacks"] += int(getattr(result, "setpoint_status", "ok") != "ok")
-        self.plan_time.add(getattr(result, "latency_s", float("nan")))
-        self.plan_rate.tick(now_ns / NS)
-        self.last_fault = None
+        result = self.planner.plan(request.states, request.controls, request.command, request.goal,
+                                   deadline_s=deadline)
+        with self._lock:
+            self.counts["plans"] += 1
+            self.counts["overruns"] += int(bool(getattr(result, "deadline_overrun", False)))
+            self.plan_time.add(getattr(result, "latency_s", float("nan")))
+            self.plan_rate.tick(request.now_ns / NS)
+            status = getattr(result, "setpoint_status", "ok")
+            if status != "ok":
+                self.counts["qp_fallbacks"] += 1
+                self._fault(f"setpoint_{status}", f"setpoint QP {status} ({getattr(result, 'solver_status', '?')}) "
+                                                  f"for current command {np.round(request.command, 3).tolist()}; "
+                                                  f"candidates ranked, setpoint withheld")
+            else:
+                self.last_fault = None
         return result
 
+    @staticmethod
+    def setpoint_ok(result: Any) -> bool:
+        return getattr(result, "setpoint_status", "ok") == "ok"
+
+    def on_state(self, stamp_ns: int, tokens: np.ndarray, model_id: str, now_ns: int,
+                 deadline_s: float | None = None) -> Any:
+        """``add_state`` then ``plan``: the planner's result, or a Fault (no setpoint)."""
+        request = self.add_state(stamp_ns, tokens, model_id, now_ns)
+        if isinstance(request, Fault):
+            return request
+        return self.plan(request, deadline_s)
+
     def diagnostics(self) -> dict[str, Any]:
-        return {**self.counts, "faults": dict(self.faults),
-                "last_fault": f"{self.last_fault.reason}: {self.last_fault.detail}" if self.last_fault else "",
-                "history": len(self.history), "goal": self.goal_source or "none",
-                "plan_ms": self.plan_time.summary(1e3), "rate_hz": self.plan_rate.rate()}
+        with self._lock:
+            return {**self.counts, "faults": dict(self.faults),
+                    "last_fault": f"{self.last_fault.reason}: {self.last_fault.detail}" if self.last_fault else "",
+                    "command_faults": "; ".join(self.command_faults.values()),
+                    "history": len(self.history), "goal": self.goal_source or "none",
+                    "plan_ms": self.plan_time.summary(1e3), "rate_hz": self.plan_rate.rate()}

@@ -1,0 +1,198 @@
+"""encoder_node on a live ROS graph (isolated domain): state rate, missing camera, bad images.
+
+The node runs in-process (``encoder_node._make_node``) with a tiny random encoder saved
+through the real checkpoint code; a probe node publishes four rgb8 camera streams at 8 Hz
+(sensor-data QoS, stamps = now) and records /ocpd/state and /diagnostics. One test starts
+the node through the CLI as a separate process.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from node_helpers import CAMERAS, NS, Graph, diag_statuses, diag_values, image_msg, make_encoder_checkpoint
+
+pytestmark = pytest.mark.ros
+DOMAIN_ID = 165
+SIZE = (96, 96)  # the random small backbone's input size
+CAMERA_HZ = 8.0
+
+
+@pytest.fixture(scope="module")
+def encoder_ckpt(tmp_path_factory):
+    return make_encoder_checkpoint(tmp_path_factory.mktemp("enc_ckpt"))
+
+
+@pytest.fixture(scope="module")
+def graph(ros_env):
+    from c3jepa_msgs.msg import OcpdState
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    g = Graph(DOMAIN_ID)
+    g.subscribe(OcpdState, "/ocpd/state")
+    g.subscribe(DiagnosticArray, "/diagnostics")
+    g.cam_pubs = {c: g.publisher(Image, f"/rov/camera/{c}/image_raw", qos_profile_sensor_data) for c in CAMERAS}
+    yield g
+    g.close()
+
+
+@pytest.fixture(scope="module")
+def encoder(graph, encoder_ckpt):
+    from c3jepa_ros.nodes import encoder_node
+
+    node = graph.add(encoder_node._make_node({"checkpoint": str(encoder_ckpt[0])},
+                                             {"torch_threads": 1, "diagnostics_period": 0.5},
+                                             context=graph.context))
+    for pub in graph.cam_pubs.values():
+        graph.wait_matched(pub)
+    return node
+
+
+def frame(v: int, k: int) -> np.ndarray:
+    img = np.zeros((*SIZE, 3), np.uint8)  # [H, W, 3]
+    img[..., 0] = (k * 9) % 256
+    img[..., 1] = 50 * v
+    img[: 8 + k % 40, : 20 + 10 * v, 2] = 200  # a moving block, different per camera
+    return img
+
+
+def publish_cameras(graph: Graph, duration_s: float, cameras=CAMERAS, start_k: int = 0,
+                    extra: dict | None = None) -> int:
+    """Publish ``cameras`` at CAMERA_HZ for ``duration_s`` (real time); returns the next frame index.
+    ``extra`` maps frame index -> (camera, msg) to publish in place of that camera's frame."""
+    period = 1.0 / CAMERA_HZ
+    k, start = start_k, time.monotonic()
+    while time.monotonic() - start < duration_s:
+        t_ns = graph.now_ns()
+        for v, cam in enumerate(CAMERAS):
+            if cam not in cameras:
+                continue
+            if extra and k in extra and extra[k][0] == cam:
+                msg = extra[k][1]
+                msg.header.stamp.sec, msg.header.stamp.nanosec = t_ns // NS, t_ns % NS
+            else:
+                msg = image_msg(frame(v, k), t_ns, f"{cam}_optical")
+            graph.cam_pubs[cam].publish(msg)
+        k += 1
+        time.sleep(max(0.0, start + (k - start_k) * period - time.monotonic()))
+    return k
+
+
+def stamps_s(msgs) -> np.ndarray:
+    return np.array([m.header.stamp.sec + m.header.stamp.nanosec / NS for m in msgs])
+
+
+def encoder_diag(graph: Graph, since: float, timeout: float = 3.0):
+    graph.wait_for(lambda: diag_statuses(graph.msgs("/diagnostics", since), "ocpd encoder"), timeout,
+                   "an encoder_node diagnostic")
+    return diag_statuses(graph.msgs("/diagnostics", since), "ocpd encoder")[-1]
+
+
+def test_states_at_the_state_rate_then_degraded_when_a_camera_stops(graph, encoder, encoder_ckpt):
+    _, model_id = encoder_ckpt
+    start = time.monotonic()
+    k = publish_cameras(graph, 3.0)
+    time.sleep(0.3)
+    full = graph.msgs("/ocpd/state", start)
+    window = [t for t in graph.times("/ocpd/state", start) if start + 1.0 <= t < start + 3.0]
+    assert 6 <= len(window) <= 10, f"{len(window)} states in 2 s, expected ~8 (4 Hz)"
+    steps = np.diff(stamps_s(full))
+    assert np.allclose(steps, 0.25, atol=0.03), f"state stamps not on the 0.25 s grid: {steps}"
+    for msg in full:
+        assert list(msg.token_names) == ["target", "gripper", "ctx3", "ctx4", "ctx5"] and msg.token_dim == 128
+        tokens = np.asarray(msg.tokens, np.float32)
+        assert tokens.shape == (5 * 128,) and np.isfinite(tokens).all()
+        assert list(msg.camera_names) == CAMERAS and list(msg.camera_present) == [True] * 4
+        assert not msg.degraded and len(msg.visibility) == 8
+        assert msg.model_id == model_id and msg.backbone_id == "small-random"
+    seqs = [m.sequence for m in full]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert len({tuple(np.asarray(m.tokens[:8])) for m in full}) > 1, "tokens do not change with the images"
+    ok = encoder_diag(graph, time.monotonic())
+    assert ok.level == bytes([0]), ok.message
+
+    cut = time.monotonic()  # rear camera unplugged
+    publish_cameras(graph, 2.5, cameras=CAMERAS[:3], start_k=k)
+    time.sleep(0.3)
+    late = [m for m, t in zip(graph.msgs("/ocpd/state", cut), graph.times("/ocpd/state", cut)) if t > cut + 1.0]
+    assert len(late) >= 4, f"only {len(late)} states in the last 1.5 s without the rear camera"
+    for msg in late:
+        assert list(msg.camera_present) == [True, True, True, False] and msg.degraded
+        assert np.isfinite(np.asarray(msg.tokens)).all()
+        assert np.allclose(np.asarray(msg.visibility).reshape(2, 4)[:, 3], 0.0)
+    status = encoder_diag(graph, cut + 1.5)
+    assert status.level == bytes([1]) and "rear" in status.message, status.message
+    assert diag_values(status)["missing_cameras"] == "rear"
+
+
+def test_bad_images_are_counted_and_the_node_keeps_running(graph, encoder):
+    big = image_msg(np.zeros((64, 80, 3), np.uint8), 0, "front_optical")  # wrong size
+    wrong = image_msg(np.zeros((*SIZE, 3), np.uint8), 0, "right_optical", encoding="16UC1")  # wrong encoding
+    before = dict(encoder.bad_images)
+    start = time.monotonic()
+    publish_cameras(graph, 2.0, extra={3: ("front", big), 5: ("right", wrong)})
+    time.sleep(0.3)
+    assert encoder.bad_images["front"] == before["front"] + 1
+    assert encoder.bad_images["right"] == before["right"] + 1
+    states = [t for t in graph.times("/ocpd/state", start) if t > start + 1.0]
+    assert len(states) >= 3, "the node stopped publishing after bad images"
+    status = encoder_diag(graph, start + 0.8)
+    values = diag_values(status)
+    assert int(values["bad_images.front"]) >= 1 and int(values["bad_images.right"]) >= 1
+    assert "last bad input" in status.message and ("16UC1" in status.message or "64x80" in status.message)
+    assert encoder._worker.is_alive()
+
+
+def test_all_cameras_silent_is_an_error(graph, encoder):
+    publish_cameras(graph, 0.5)
+    time.sleep(1.2)  # > 4 state steps without any image
+    status = encoder_diag(graph, time.monotonic())
+    assert status.level == bytes([2]) and "no valid camera image" in status.message, status.message
+    since = time.monotonic()
+    publish_cameras(graph, 1.0)  # cameras back: states resume
+    assert len(graph.msgs("/ocpd/state", since)) >= 2
+
+
+def test_cli_process_publishes_states(ros_env, encoder_ckpt, tmp_path):
+    """The real entry point (python -m c3jepa_ros.cli encoder-node) on its own domain; SIGINT exits 0."""
+    from conftest import ros_subprocess_env
+
+    from c3jepa_msgs.msg import OcpdState
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    domain = DOMAIN_ID + 1
+    env = ros_subprocess_env({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    log_path = tmp_path / "encoder_node.log"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", "encoder-node", "--checkpoint",
+                                 str(encoder_ckpt[0]), "--ros-args", "-p", "torch_threads:=1"],
+                                env=env, stdout=log, stderr=subprocess.STDOUT)
+    graph = Graph(domain)
+    try:
+        graph.subscribe(OcpdState, "/ocpd/state")
+        graph.cam_pubs = {c: graph.publisher(Image, f"/rov/camera/{c}/image_raw", qos_profile_sensor_data)
+                          for c in CAMERAS}
+        graph.wait_for(lambda: all(p.get_subscription_count() for p in graph.cam_pubs.values())
+                       or proc.poll() is not None, 30.0, "the node's camera subscriptions")
+        assert proc.poll() is None, log_path.read_text()
+        publish_cameras(graph, 1.5)
+        graph.wait_for(lambda: len(graph.msgs("/ocpd/state")) >= 2, 3.0, "states from the process")
+        assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
+    finally:
+        graph.close()
+        proc.send_signal(signal.SIGINT)
+        try:
+            rc = proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            rc = proc.wait()
+    assert rc == 0, log_path.read_text()
