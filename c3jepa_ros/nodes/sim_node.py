@@ -1,0 +1,225 @@
+"""Live simulator node (``c3jepa sim live``, ``ros2 run c3jepa_ros sim_node``).
+
+Publishes the four cameras, privileged state (poses, joint states, label masks,
+visibility) and ``/clock``; subscribes to the thruster and gripper command topics and
+applies them with last-command hold. Out-of-range values are clipped and counted,
+messages with the wrong number of channels or non-finite values are rejected and counted.
+``real_time: true`` paces sim time to the wall clock; false runs as fast as possible.
+Topic names follow CONVENTIONS.md and are parameters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+CAM_QOS_DEPTH = 5
+
+
+class SimNode:
+    """Owns the rclpy node, the SimWorld and the publish/step loop."""
+
+    def __init__(self, node_name: str = "sim_node", cli_overrides: dict | None = None, context=None) -> None:
+        from rclpy.node import Node
+        from rclpy.qos import qos_profile_sensor_data
+
+        from c3jepa_ros.nodes.params import declare
+        from c3jepa_ros.nodes.qos import message_class
+        from c3jepa_ros.sim.world import N_GRIPPER, N_THRUSTERS, SimWorld
+
+        self.node = Node(node_name, context=context)
+        n = self.node
+        o = cli_overrides or {}
+        p = lambda name, default, desc, **kw: declare(n, name, o.get(name, default), desc, **kw)  # noqa: E731
+        self.seed = p("seed", 0, "scene seed")
+        self.image_size = p("image_size", 96, "square image side (px)", min_value=16, max_value=224)
+        self.camera_rate = p("camera_rate", 4.0, "camera publish rate (Hz); divides the 20 Hz tick", min_value=1.0, max_value=20.0)
+        self.tick_dt = p("tick_dt", 0.05, "physics / command tick (s)", min_value=0.005, max_value=0.25)
+        self.real_time = p("real_time", True, "pace sim time to the wall clock (false: as fast as possible)")
+        self.duration = p("duration", 0.0, "stop after this many sim seconds (0: run until shutdown)", min_value=0.0)
+        self.compressed = p("compressed", True, "publish CompressedImage jpeg (false: Image rgb8)")
+        self.privileged = p("privileged", True, "publish privileged topics (poses, masks, visibility)")
+        self.current = p("current_max", 0.0, "max random constant current (m/s)", min_value=0.0)
+        self.tessellation = p("tessellation", "fine", "primitive tessellation: fine (as the releases) or fast")
+        self.frame_prefix = p("frame_prefix", "", "prefix of header frame ids")
+        self.thr_topic = p("thruster_topic", "/rov/thrusters/command", "12-channel thruster command")
+        self.grip_topic = p("gripper_topic", "/rov/gripper/command", "6-channel gripper command")
+        cam_pattern = p("camera_topic", "/rov/camera/{cam}/image_raw", "camera topic pattern ({cam})")
+
+        self.world = SimWorld(seed=self.seed, image_size=self.image_size, current_max=self.current,
+                              tessellation=self.tessellation)
+        self.n_thr, self.n_grip = N_THRUSTERS, N_GRIPPER
+        self.cmd = np.zeros(N_THRUSTERS + N_GRIPPER)
+        self.cmd[N_THRUSTERS:] = self.world.data.ctrl[N_THRUSTERS:]  # start from the reset gripper pose
+        self.rejected = 0
+        self.received = 0
+        self.published_frames = 0
+        self.cls = {t: message_class(t) for t in (
+            "sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "std_msgs/msg/Float32MultiArray",
+            "geometry_msgs/msg/PoseStamped", "sensor_msgs/msg/JointState", "rosgraph_msgs/msg/Clock",
+            "std_msgs/msg/Float64MultiArray")}
+        img_type = self.cls["sensor_msgs/msg/CompressedImage" if self.compressed else "sensor_msgs/msg/Image"]
+        suffix = "/compressed" if self.compressed else ""
+        self.cam_pubs = [n.create_publisher(img_type, cam_pattern.format(cam=c) + suffix, qos_profile_sensor_data)
+                         for c in self.world.cameras]
+        self.clock_pub = n.create_publisher(self.cls["rosgraph_msgs/msg/Clock"], "/clock", 10)
+        if self.privileged:
+            self.mask_pubs = [n.create_publisher(self.cls["sensor_msgs/msg/Image"], f"/sim/camera/{c}/label_mask",
+                                                 qos_profile_sensor_data) for c in self.world.cameras]
+            self.vis_pubs = [n.create_publisher(self.cls["std_msgs/msg/Float32MultiArray"], f"/sim/camera/{c}/visibility", 10)
+                             for c in self.world.cameras]
+            self.pose_pubs = {k: n.create_publisher(self.cls["geometry_msgs/msg/PoseStamped"], f"/sim/{k}/pose", 10)
+                              for k in ("vehicle", "target", "gripper")}
+            self.joint_pub = n.create_publisher(self.cls["sensor_msgs/msg/JointState"], "/sim/gripper/joint_states", 10)
+        f64 = self.cls["std_msgs/msg/Float64MultiArray"]
+        n.create_subscription(f64, self.thr_topic, lambda m: self._on_cmd(m, 0, N_THRUSTERS, "thruster"), 10)
+        n.create_subscription(f64, self.grip_topic, lambda m: self._on_cmd(m, N_THRUSTERS, N_GRIPPER, "gripper"), 10)
+        self.camera_every = max(1, int(round(1.0 / (self.camera_rate * self.tick_dt))))
+        self.tick = 0
+        n.get_logger().info(f"sim seed {self.seed}, {self.image_size}px, cameras {self.world.cameras}, "
+                            f"{'real time' if self.real_time else 'as fast as possible'}")
+
+    # ------------------------------------------------------------ commands
+    def _on_cmd(self, msg, start: int, count: int, what: str) -> None:
+        data = np.asarray(msg.data, np.float64)
+        if data.shape != (count,) or not np.all(np.isfinite(data)):
+            self.rejected += 1
+            self.node.get_logger().warning(f"rejected {what} command: {data.size} values (need {count}) "
+                                           f"or non-finite; {self.rejected} rejected so far", throttle_duration_sec=2.0)
+            return
+        self.received += 1
+        self.cmd[start:start + count] = data  # held until the next message; clipped when applied
+
+    # ------------------------------------------------------------ publishing
+    def _publish_cameras(self, t_ns: int) -> None:
+        from c3jepa_ros.data.images import encode_compressed, encode_image, encode_mask
+        from c3jepa_ros.nodes.qos import message_class
+
+        frames = self.world.render(with_masks=self.privileged)
+        for v, cam in enumerate(self.world.cameras):
+            frame_id = f"{self.frame_prefix}{cam}_camera_optical"
+            if self.compressed:
+                msg = encode_compressed(frames.rgb[v], t_ns, frame_id, factory=message_class)
+            else:
+                msg = encode_image(frames.rgb[v], t_ns, frame_id, factory=message_class)
+            self.cam_pubs[v].publish(msg)
+            if self.privileged:
+                self.mask_pubs[v].publish(encode_mask(frames.masks[v], t_ns, frame_id, factory=message_class))
+                vis = self.cls["std_msgs/msg/Float32MultiArray"]()
+                vis.data = frames.visibility[v].astype(float).tolist()
+                self.vis_pubs[v].publish(vis)
+        self.published_frames += 1
+
+    def _publish_state(self, t_ns: int) -> None:
+        from c3jepa_ros.data.images import make_header
+        from c3jepa_ros.nodes.qos import message_class
+
+        clock = self.cls["rosgraph_msgs/msg/Clock"]()
+        clock.clock.sec, clock.clock.nanosec = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+        self.clock_pub.publish(clock)
+        if not self.privileged:
+            return
+        for name, p7 in self.world.poses().items():
+            msg = self.cls["geometry_msgs/msg/PoseStamped"]()
+            msg.header = make_header(t_ns, "world", message_class)
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p7[:3])
+            msg.pose.orientation.w, msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z = (
+                float(v) for v in p7[3:])
+            self.pose_pubs[name].publish(msg)
+        names, pos, vel = self.world.joint_state()
+        js = self.cls["sensor_msgs/msg/JointState"]()
+        js.header = make_header(t_ns, f"{self.frame_prefix}rov", message_class)
+        js.name, js.position, js.velocity = list(names), pos.tolist(), vel.tolist()
+        self.joint_pub.publish(js)
+
+    # ------------------------------------------------------------ loop
+    def step_once(self) -> None:
+        """One tick: publish what the current state shows, apply the held command, advance physics."""
+        t_ns = self.world.time_ns
+        if self.tick % self.camera_every == 0:
+            self._publish_cameras(t_ns)
+        self._publish_state(t_ns)
+        self.world.apply(self.cmd)
+        self.world.step(duration=self.tick_dt)
+        self.tick += 1
+
+    def run(self, executor) -> dict:
+        wall0 = time.perf_counter()
+        while True:
+            if self.duration > 0 and self.world.data.time >= self.duration - 1e-9:
+                break
+            executor.spin_once(timeout_sec=0.0)
+            self.step_once()
+            if self.real_time:
+                ahead = self.world.data.time - (time.perf_counter() - wall0)
+                while ahead > 0:  # keep serving subscriptions while waiting for the wall clock
+                    executor.spin_once(timeout_sec=min(ahead, 0.01))
+                    ahead = self.world.data.time - (time.perf_counter() - wall0)
+        return self.summary(time.perf_counter() - wall0)
+
+    def summary(self, wall: float) -> dict:
+        return {"sim_s": float(self.world.data.time), "wall_s": wall, "frames": self.published_frames,
+                "commands_received": self.received, "commands_rejected": self.rejected,
+                "channels_clipped": self.world.clipped}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, default=None, help="scene seed (parameter seed)")
+    parser.add_argument("--duration", type=float, default=None, help="sim seconds, 0 = until Ctrl-C")
+    parser.add_argument("--fast", action="store_true", help="as fast as possible (real_time: false)")
+    parser.add_argument("--params-file", default="", help="extra ROS parameter YAML")
+    parser.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], help="arguments for rclpy")
+
+
+def main(args: argparse.Namespace | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from c3jepa_ros.nodes.spin import ros_args_with_params
+
+    if args is None:  # ros2 run entry point
+        parser = argparse.ArgumentParser(prog="sim_node")
+        add_arguments(parser)
+        args, _ = parser.parse_known_args()
+    overrides = {}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if args.duration is not None:
+        overrides["duration"] = args.duration
+    if args.fast:
+        overrides["real_time"] = False
+    ros_args = list(args.ros_args or [])
+    if ros_args and ros_args[0] != "--ros-args":
+        ros_args = ["--ros-args", *ros_args]
+    args.ros_args = ros_args
+    init_args = ros_args_with_params(args, "sim.yaml")
+    if overrides:  # command-line flags win over the parameter files
+        if "--ros-args" not in init_args:
+            init_args.append("--ros-args")
+        for key, value in overrides.items():
+            init_args += ["-p", f"{key}:={str(value).lower() if isinstance(value, bool) else value}"]
+    rclpy.init(args=init_args)
+    sim = None
+    try:
+        sim = SimNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(sim.node)
+        summary = sim.run(executor)
+        print(" ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in summary.items()))
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if sim is not None:
+            print("interrupted:", sim.summary(float("nan")))
+    finally:
+        if sim is not None:
+            sim.world.close()
+            sim.node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
