@@ -150,7 +150,10 @@ def load_recording(path: Path | str, cameras: tuple[str, ...] = CAMERAS, state_d
         if require_controls:
             bag.require(cmd_topics)
         cam_index = {t: v for v, t in enumerate(cam_topics)}
-        mask_index = {topics.mask.format(cam=c): v for v, c in enumerate(cameras)}
+        # Label masks as raw mono8 or lossless png (``.../compressed``, used by the small
+        # committed sample bags); decode_mask accepts both.
+        mask_index = {topics.mask.format(cam=c) + suffix: v for v, c in enumerate(cameras)
+                      for suffix in ("", "/compressed")}
         vis_index = {topics.visibility.format(cam=c): v for v, c in enumerate(cameras)}
         pose_topics = {topics.vehicle_pose: "vehicle", topics.target_pose: "target",
                        topics.gripper_pose: "gripper"}
