@@ -47,6 +47,14 @@ def sample_bag() -> tuple[Path, dict[str, Any]]:
     return ROOT / "bags" / record["path"], record
 
 
+def _camera_transport_is_compressed(bag: Path) -> bool:
+    """Whether the recording's camera topics are CompressedImage (``.../compressed``)."""
+    from c3jepa_ros.data.bag import BagReader
+
+    with BagReader(bag) as reader:
+        return any(t.startswith("/rov/camera/") and t.endswith("/compressed") for t in reader.topics())
+
+
 def _spawn(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     handle = open(log, "w")
     return subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", *args], env=env, stdout=handle,
@@ -134,15 +142,18 @@ def main(args: argparse.Namespace) -> int:
     print(f"[demo] goal: state {goal['index']} at {goal['stamp_s']:.2f} s ({goal['frame']})", flush=True)
 
     sim_time = ["-p", "use_sim_time:=true"]
+    compressed = _camera_transport_is_compressed(bag)
+    camera_topic = "/rov/camera/rear/image_raw" + ("/compressed" if compressed else "")
     procs = {
-        "encoder_node": _spawn(["encoder-node", "--ros-args", *sim_time], env, out / "encoder_node.log"),
+        "encoder_node": _spawn(["encoder-node", "--ros-args", *sim_time, "-p", f"compressed:={str(compressed).lower()}"],
+                               env, out / "encoder_node.log"),
         "mpc_node": _spawn(["mpc-node", "--ros-args", *sim_time, "-p", f"goal_bag:={out / 'goal_bag'}"],
                            env, out / "mpc_node.log"),
     }
     run_bag = out / "run_bag"
     try:
         os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE")})
-        _wait_for_graph({"encoder subscribed": ("sub", "/rov/camera/rear/image_raw", 1),
+        _wait_for_graph({"encoder subscribed": ("sub", camera_topic, 1),
                          "mpc subscribed": ("sub", "/ocpd/state", 1),
                          "mpc publishing": ("pub", "/mpc/ranked_candidates", 1)}, procs, timeout=180)
         procs["record"] = _spawn(["record", str(run_bag), "--use-sim-time", "--topics", *OUTPUT_TOPICS], env,
@@ -165,4 +176,8 @@ def main(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(report, indent=2))
     print_report(report)
     print(f"[demo] run bag {run_bag}, report {out / 'report.json'}, figure {out / 'report.png'}")
+    missing = [name for name in ("ocpd_state", "ranked_candidates", "setpoint") if not report.get(name)]
+    if missing:
+        print(f"[demo] FAILED: nothing recorded for {missing}; see the node logs in {out}", file=sys.stderr)
+        return 1
     return 0
