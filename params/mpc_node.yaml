@@ -4,7 +4,7 @@ mpc_node:
     checkpoint: ""             # empty: the shipped c3jepa_ros/checkpoints/predictor
     state_dt: 0.25             # s; also the planning deadline
     stale_after: 1.0           # s; older states are not planned from
-    num_candidates: 64
+    num_candidates: 32         # 32 x 12 steps fits the 0.25 s deadline on 2 cores (c3jepa bench mpc)
     refine_iterations: 0       # CEM iterations after the first ranking
     blend_top_k: 1             # setpoint from the best (1) or a weighted blend of the top k
     top_k: 8                   # candidates published

@@ -11,6 +11,8 @@ SLOT_COLOURS = np.array([[255, 40, 40], [40, 255, 40], [60, 90, 255], [255, 220,
 
 def slot_overlay(rgb: np.ndarray, masks: np.ndarray, alpha: float = 0.45) -> np.ndarray:
     """Blend per-slot masks ``[K, h, w]`` (any resolution, values in [0, 1]) over ``rgb [H, W, 3]``."""
+    masks = np.asarray(masks, dtype=np.float32)  # accepts torch CPU tensors too
+    rgb = np.asarray(rgb)
     h, w = rgb.shape[:2]
     k = masks.shape[0]
     up = np.stack([cv2.resize(masks[i].astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
