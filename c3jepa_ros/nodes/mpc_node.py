@@ -56,7 +56,7 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
             stale_after = p("stale_after", 1.0, "states older than this are not planned from (s)",
                             min_value=0.0, max_value=60.0)
             self.top_k = p("top_k", 8, "candidates published, best first", min_value=1, max_value=4096)
-            num_candidates = p("num_candidates", 64, "candidate sequences per plan", min_value=4, max_value=4096)
+            num_candidates = p("num_candidates", 32, "candidate sequences per plan", min_value=4, max_value=4096)
             refine_iters = p("refine_iterations", 0, "CEM refinement iterations", min_value=0, max_value=20)
             blend_k = p("blend_top_k", 1, "setpoint from a weighted blend of the top k (1: best only)",
                         min_value=1, max_value=64)
