@@ -149,21 +149,25 @@ def run_group(encoder: Any, predictor: Any, group: int, base_seed: int, image_si
 
 
 def summarize(groups: list[dict[str, Any]], seed: int = 0) -> dict[str, Any]:
-    from c3jepa_ros.eval.stats import bootstrap_ci
+    """Top-1 and regret per ranking method with bootstrap 95% CIs over groups (each group
+    is its own scene, the resampling unit); model vs shuffled regret as a paired bootstrap."""
+    from c3jepa_ros.eval.stats import bootstrap_mean, paired_bootstrap
 
+    units = list(range(len(groups)))
     summary: dict[str, Any] = {"groups": len(groups)}
     for name in ("model", "shuffled_control", "encoded_endpoint", "chance"):
-        top1 = np.array([float(g[name]["top1"]) for g in groups])
-        regret = np.array([g[name]["regret"] for g in groups])
-        summary[name] = {"top1": float(top1.mean()), "regret_m": float(regret.mean())}
-        if name != "chance":
-            summary[name]["top1_ci95"] = list(bootstrap_ci(top1, seed=seed))
-        summary[name]["regret_ci95"] = list(bootstrap_ci(regret, seed=seed))
+        top1 = [float(g[name]["top1"]) for g in groups]
+        regret = [g[name]["regret"] for g in groups]
+        summary[name] = {"top1": bootstrap_mean(top1, units, seed=seed),
+                         "regret_m": bootstrap_mean(regret, units, seed=seed)}
+    summary["regret_model_minus_shuffled"] = paired_bootstrap(
+        [g["model"]["regret"] for g in groups], [g["shuffled_control"]["regret"] for g in groups], units,
+        seed=seed)["diff"]
     m = summary["model"]
     summary["checks"] = {
-        "top1_at_least_0.55": m["top1"] >= 0.55,
-        "top1_ci_excludes_chance": m["top1_ci95"][0] > 0.25,
-        "regret_below_shuffled": m["regret_m"] < summary["shuffled_control"]["regret_m"],
+        "top1_at_least_0.55": m["top1"]["mean"] >= 0.55,
+        "top1_ci_excludes_chance": m["top1"]["lo"] > 0.25,
+        "regret_below_shuffled": m["regret_m"]["mean"] < summary["shuffled_control"]["regret_m"]["mean"],
     }
     return summary
 
@@ -180,7 +184,7 @@ def main(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.predictor or default_stem("predictor"))
     if predictor.encoder_model_id != encoder.model_id:
         raise SystemExit(f"predictor was trained on encoder {predictor.encoder_model_id}, not {encoder.model_id}")
-    size = args.image_size or int(encoder.image_size[0])
+    size = args.image_size or int(encoder.backbone.input_size[0])
     groups = [run_group(encoder, predictor, g, args.seed, size)
               for g in tqdm(range(args.groups), desc="ranking groups", unit="group")]
     result = {"summary": summarize(groups, args.seed), "groups": groups,
