@@ -1,0 +1,273 @@
+"""Token recordings and fixed-length training windows for the predictor.
+
+A ``TokenRecording`` joins, per recording of a release, the OCPD token cache written by the
+encoder (``TOKENS/<id>.npz``, ``tokens float32 [T, 5, 128]``) with the recording's control
+vectors and privileged evaluation fields from :func:`c3jepa_ros.data.recording.load_recording`
+(controls ``[T, 18]``, phase per state, and the target-gripper relative position in the
+vehicle body frame, ``[T, 3]`` metres, used only by the frozen readout). Decoding a bag reads
+every image, so the non-image fields are cached once per bag under
+``$C3JEPA_CACHE/fields/`` (default ``~/.cache/c3jepa_ros``; keyed by bag path and mtime).
+
+``synthetic_recordings`` builds recordings from a known linear control-driven system: the
+development and test stand-in for real tokens (a predictor that uses its control input can
+beat persistence there by a wide, known margin).
+
+``WindowDataset`` yields every window of ``length`` consecutive states (stride configurable);
+recordings shorter than a window are counted in ``dropped`` and never silently skipped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+log = logging.getLogger(__name__)
+N_TOKENS, TOKEN_DIM, CTRL_DIM = 5, 128, 18
+
+
+class TokenDataError(ValueError):
+    """Token cache, release or recording fields are missing or inconsistent."""
+
+
+@dataclass
+class TokenRecording:
+    id: str
+    tokens: np.ndarray  # float32 [T, 5, 128]
+    controls: np.ndarray  # float32 [T, 18]
+    split: str = "train"
+    behaviour: str = ""
+    rel_pos: np.ndarray | None = None  # float32 [T, 3] target - gripper, vehicle frame (m)
+    phases: list[str] | None = None
+    encoder_model_id: str = ""
+
+    def __post_init__(self) -> None:
+        T = self.tokens.shape[0]
+        if self.tokens.ndim != 3 or self.tokens.shape[1:] != (N_TOKENS, TOKEN_DIM):
+            raise TokenDataError(f"recording {self.id}: tokens {self.tokens.shape}, expected [T, 5, 128]")
+        if self.controls.shape != (T, CTRL_DIM):
+            raise TokenDataError(f"recording {self.id}: controls {self.controls.shape} do not match {T} token states")
+        if not np.isfinite(self.tokens).all():
+            raise TokenDataError(f"recording {self.id}: {int((~np.isfinite(self.tokens)).sum())} non-finite tokens")
+        if self.rel_pos is not None and self.rel_pos.shape != (T, 3):
+            raise TokenDataError(f"recording {self.id}: rel_pos {self.rel_pos.shape}, expected [{T}, 3]")
+        if self.phases is not None and len(self.phases) != T:
+            raise TokenDataError(f"recording {self.id}: {len(self.phases)} phases for {T} states")
+
+    @property
+    def num_states(self) -> int:
+        return int(self.tokens.shape[0])
+
+
+def phase_group(phase: str) -> str:
+    """Coarse phase used by the evaluation: ``grasp_contact``, ``approach`` or ``other``."""
+    p = phase.lower()
+    if any(w in p for w in ("grasp", "contact", "close", "lift", "hold", "touch", "acqui")):
+        return "grasp_contact"
+    if any(w in p for w in ("approach", "search", "wander", "align", "descend")):
+        return "approach"
+    return "other"
+
+
+def _quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate world vectors v [T, 3] into the body frame of unit quaternions q [T, 4] (w, x, y, z)."""
+    w, u = q[:, :1], -q[:, 1:]  # inverse rotation: conjugate quaternion
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def relative_position(vehicle_pose: np.ndarray, target_pose: np.ndarray, gripper_pose: np.ndarray) -> np.ndarray:
+    """Target minus gripper position in the vehicle body frame, float32 [T, 3] (m)."""
+    q = vehicle_pose[:, 3:7] / np.linalg.norm(vehicle_pose[:, 3:7], axis=1, keepdims=True)
+    return _quat_rotate_inv(q, target_pose[:, :3] - gripper_pose[:, :3]).astype(np.float32)
+
+
+def _fields_cache(bag: Path) -> Path:
+    """Cache file of a bag's non-image fields: keyed by the bag's absolute path and mtime."""
+    root = Path(os.environ.get("C3JEPA_CACHE", Path.home() / ".cache" / "c3jepa_ros")) / "fields"
+    bag = bag.resolve()
+    stamp = max((p.stat().st_mtime_ns for p in bag.iterdir()), default=0) if bag.is_dir() else bag.stat().st_mtime_ns
+    return root / f"{hashlib.sha1(f'{bag}|{stamp}'.encode()).hexdigest()[:20]}.npz"
+
+
+def _recording_fields(bag: Path) -> dict[str, np.ndarray]:
+    """Controls, phases and relative position of one bag (cached; decoding reads every image)."""
+    if not bag.exists():
+        raise TokenDataError(f"recording bag {bag} does not exist")
+    cache = _fields_cache(bag)
+    if cache.is_file():
+        with np.load(cache, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    from c3jepa_ros.data.recording import load_recording
+
+    rec = load_recording(bag)
+    out: dict[str, np.ndarray] = {"controls": rec.controls.astype(np.float32), "stamps": rec.stamps}
+    if rec.vehicle_pose is not None and rec.target_pose is not None and rec.gripper_pose is not None:
+        out["rel_pos"] = relative_position(rec.vehicle_pose, rec.target_pose, rec.gripper_pose)
+    if rec.phases is not None:
+        out["phases"] = np.array(rec.phases, dtype=str)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp.npz")
+    np.savez(tmp, **out)
+    os.replace(tmp, cache)
+    return out
+
+
+def _npz_model_id(z: np.lib.npyio.NpzFile) -> str:
+    for key in ("encoder_model_id", "model_id"):
+        if key in z.files:
+            return str(z[key])
+    return ""
+
+
+def load_token_recordings(tokens_dir: str | Path, release_dir: str | Path,
+                          splits: tuple[str, ...] = ("train", "val", "test")) -> list[TokenRecording]:
+    """Join token caches with their release recordings (see the module docstring)."""
+    from c3jepa_ros.data.manifest import load_manifest
+
+    tokens_dir, release_dir = Path(tokens_dir), Path(release_dir)
+    manifest = load_manifest(release_dir / "manifest.json")
+    out, missing = [], []
+    for entry in manifest.recordings:
+        if entry.split not in splits:
+            continue
+        tok_path = tokens_dir / f"{entry.id}.npz"
+        if not tok_path.is_file():
+            missing.append(entry.id)
+            continue
+        with np.load(tok_path, allow_pickle=False) as z:
+            if "tokens" not in z.files:
+                raise TokenDataError(f"{tok_path}: no 'tokens' array (has {z.files})")
+            tokens, model_id = z["tokens"].astype(np.float32), _npz_model_id(z)
+            tok_stamps = z["stamps"] if "stamps" in z.files else None
+        fields = _recording_fields(release_dir / entry.path)
+        controls = fields["controls"]
+        if controls.shape[0] != tokens.shape[0]:
+            raise TokenDataError(f"recording {entry.id}: {tokens.shape[0]} token states but "
+                                 f"{controls.shape[0]} recording states ({tok_path} vs {entry.path})")
+        if tok_stamps is not None and "stamps" in fields and not np.array_equal(tok_stamps, fields["stamps"]):
+            raise TokenDataError(f"recording {entry.id}: token stamps differ from the recording's state stamps "
+                                 f"(token cache {tok_path} built from another version of {entry.path}?)")
+        phases = [str(p) for p in fields["phases"]] if "phases" in fields else None
+        out.append(TokenRecording(entry.id, tokens, controls, entry.split, entry.behaviour,
+                                  fields.get("rel_pos"), phases, model_id))
+    if missing:
+        log.warning("%d recordings of the requested splits have no token cache in %s: %s",
+                    len(missing), tokens_dir, missing[:10])
+    if not out:
+        raise TokenDataError(f"no token caches in {tokens_dir} for splits {splits} of {release_dir}")
+    ids = {r.encoder_model_id for r in out}
+    if len(ids) > 1:
+        raise TokenDataError(f"token caches in {tokens_dir} come from several encoders: {sorted(ids)}")
+    return out
+
+
+def tokens_encoder_id(tokens_dir: str | Path) -> str:
+    """Encoder model id of a token directory: from the npz files or a ``meta.json``/``READY`` file."""
+    tokens_dir = Path(tokens_dir)
+    for name in ("meta.json", "READY"):
+        p = tokens_dir / name
+        if p.is_file():
+            try:
+                meta = json.loads(p.read_text() or "{}")
+            except json.JSONDecodeError:
+                continue
+            for key in ("encoder_model_id", "model_id"):
+                if isinstance(meta, dict) and meta.get(key):
+                    return str(meta[key])
+    for p in sorted(tokens_dir.glob("*.npz"))[:1]:
+        with np.load(p, allow_pickle=False) as z:
+            return _npz_model_id(z)
+    return ""
+
+
+def synthetic_recordings(n: int = 24, length: int = 80, seed: int = 0, noise: float = 0.02,
+                         split_fracs: tuple[float, float] = (0.7, 0.15)) -> list[TokenRecording]:
+    """Recordings of a known linear control-driven system with tokens linear in its state.
+
+    State x = [p (3) target-gripper offset, v (3) velocity, g gripper opening, c context].
+    v' = 0.8 v - 0.02 p + 0.1 M u (M: fixed 3x12 thruster mixing), p' = p + 0.25 v,
+    g' = 0.7 g + 0.3 mean(gripper channels), c a slow random walk. Token slot k is
+    E_k x + e_k + noise with fixed random E_k, e_k (target: p; gripper: v, g; context: c).
+    """
+    rng = np.random.default_rng(seed)
+    sys_rng = np.random.default_rng(12345)  # the system itself is fixed across seeds
+    mix = sys_rng.normal(size=(3, 12)) / np.sqrt(12)
+    emb = sys_rng.normal(size=(N_TOKENS, TOKEN_DIM, 8)) / np.sqrt(8)
+    sel = np.zeros((N_TOKENS, 8))
+    sel[0, [0, 1, 2]] = 1.0
+    sel[1, [3, 4, 5, 6]] = 1.0
+    sel[2:, 7] = 1.0
+    sel[2:, [0, 1, 2]] = 0.2  # context slots see a little of the geometry
+    emb = emb * sel[:, None, :]
+    offset = sys_rng.normal(size=(N_TOKENS, TOKEN_DIM)) * 0.5
+    n_train, n_val = int(round(n * split_fracs[0])), int(round(n * split_fracs[1]))
+    recs = []
+    for i in range(n):
+        x = np.zeros(8)
+        x[:3] = rng.uniform(-1.5, 1.5, 3)
+        ctrl = np.zeros((length, CTRL_DIM), np.float32)
+        t = 0
+        while t < length:  # piecewise-constant commands, some segments idle
+            seg = int(rng.integers(3, 12))
+            if rng.random() > 0.2:
+                ctrl[t:t + seg] = np.clip(rng.normal(0, 0.6, CTRL_DIM), -1, 1)
+            t += seg
+        xs = np.zeros((length, 8))
+        for t in range(length):
+            xs[t] = x
+            u, gcmd = ctrl[t, :12], ctrl[t, 12:].mean()
+            v = 0.8 * x[3:6] - 0.02 * x[:3] + 0.1 * mix @ u
+            x = np.concatenate([x[:3] + 0.25 * x[3:6], v, [0.7 * x[6] + 0.3 * gcmd],
+                                [0.98 * x[7] + 0.05 * rng.normal()]])
+        tokens = np.einsum("kdj,tj->tkd", emb, xs) + offset + noise * rng.normal(size=(length, N_TOKENS, TOKEN_DIM))
+        dist = np.linalg.norm(xs[:, :3], axis=1)
+        phases = ["grasp" if d < 0.8 else "approach" for d in dist]
+        split = "train" if i < n_train else "val" if i < n_train + n_val else "test"
+        recs.append(TokenRecording(f"syn{i:03d}", tokens.astype(np.float32), ctrl, split,
+                                   "wander" if i % 2 else "grasping", xs[:, :3].astype(np.float32), phases,
+                                   "synthetic"))
+    return recs
+
+
+def token_statistics(recs: list[TokenRecording]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-slot mean [5, 128] and per-slot scalar scale [5, 1] over all states of ``recs``."""
+    allt = np.concatenate([r.tokens for r in recs], axis=0)  # [N, 5, 128]
+    mean = allt.mean(axis=0)  # [5, 128]
+    scale = np.sqrt(((allt - mean) ** 2).sum(axis=-1).mean(axis=0) / TOKEN_DIM)  # [5] per-dim RMS
+    return torch.from_numpy(mean.astype(np.float32)), torch.from_numpy(scale.astype(np.float32)[:, None])
+
+
+class WindowDataset(Dataset):
+    """Every window of ``length`` consecutive states: (states [L, 5, 128], ctrl [L, 18])."""
+
+    def __init__(self, recs: list[TokenRecording], length: int, stride: int = 1) -> None:
+        if length < 2 or stride < 1:
+            raise ValueError(f"window length {length} must be >= 2 and stride {stride} >= 1")
+        self.recs, self.length = recs, length
+        self.index: list[tuple[int, int]] = []
+        self.dropped: list[str] = []
+        for i, r in enumerate(recs):
+            if r.num_states < length:
+                self.dropped.append(r.id)
+                continue
+            self.index.extend((i, s) for s in range(0, r.num_states - length + 1, stride))
+        if self.dropped:
+            log.warning("%d recordings shorter than the %d-state window were not used: %s",
+                        len(self.dropped), length, self.dropped[:10])
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        r, s = self.index[i]
+        rec = self.recs[r]
+        return (torch.from_numpy(rec.tokens[s:s + self.length]),  # [L, 5, 128]
+                torch.from_numpy(rec.controls[s:s + self.length]))  # [L, 18]

@@ -1,0 +1,121 @@
+"""``c3jepa bench predictor --json PATH [--device cpu|cuda]``: size, latency, throughput.
+
+Measures (medians over ``--reps`` timed calls after warm-up): parameter count; batch-1
+teacher-forced forward over a full window; KV-cache rollout latency for 16/64/256
+candidates x ``future`` steps from one history; predicted states per second; the rollout's
+FLOP rate (FLOPs counted by ``torch.utils.flop_counter``) as a fraction of the dense fp32
+matmul rate measured in the same run; peak memory (RSS high-water mark and tracemalloc on
+CPU, ``torch.cuda.max_memory_allocated`` on GPU). The 1-minute load average is recorded
+because the CPU is shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from c3jepa_ros.model.predictor import ControlPredictor, count_parameters, load_predictor
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def timed(fn, reps: int, device: torch.device, warmup: int = 2) -> list[float]:
+    for _ in range(warmup):
+        fn()
+    out = []
+    for _ in range(reps):
+        _sync(device)
+        t0 = time.perf_counter()
+        fn()
+        _sync(device)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def matmul_rate(device: torch.device, n: int = 1024, reps: int = 10) -> float:
+    """Dense fp32 matmul FLOP/s on this device, same threads as the benchmark."""
+    a = torch.randn(n, n, device=device)
+    b = torch.randn(n, n, device=device)
+    ts = timed(lambda: a @ b, reps, device)
+    return 2 * n ** 3 / float(np.median(ts))
+
+
+def count_flops(fn) -> int:
+    with FlopCounterMode(display=False) as fc:
+        fn()
+    return int(fc.get_total_flops())
+
+
+def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16, 64, 256)) -> dict:
+    model = model.to(device).eval()
+    c = model.config
+    H, F = c.history, c.future
+    g = torch.Generator().manual_seed(0)
+    states = torch.randn(1, c.max_frames, 5, c.token_dim, generator=g).to(device)
+    ctrl = (torch.rand(1, c.max_frames, 18, generator=g) * 2 - 1).to(device)
+    res: dict = {"device": str(device), "threads": torch.get_num_threads(), "parameters": count_parameters(model),
+                 "history": H, "future": F, "reps": reps, "load_avg_1min": os.getloadavg()[0]}
+    if device.type == "cuda":
+        res["gpu"] = torch.cuda.get_device_name(device)
+        torch.cuda.reset_peak_memory_stats(device)
+    rate = matmul_rate(device)
+    res["matmul_fp32_gflops"] = rate / 1e9
+
+    def forward():
+        with torch.inference_mode():
+            model(states, ctrl)
+
+    ts = timed(forward, reps, device)
+    res["forward_batch1_ms"] = {"median": 1e3 * float(np.median(ts)), "p95": 1e3 * float(np.percentile(ts, 95))}
+    tracemalloc.start()
+    rows = []
+    for n in candidates:
+        fut = (torch.rand(1, n, F, 18, generator=g) * 2 - 1).to(device)
+        call = lambda: model.rollout(states[:, :H], ctrl[:, :H], fut)  # noqa: E731
+        flops = count_flops(call)
+        ts = timed(call, reps, device)
+        med = float(np.median(ts))
+        rows.append({"candidates": n, "steps": F, "median_ms": 1e3 * med, "p95_ms": 1e3 * float(np.percentile(ts, 95)),
+                     "states_per_s": n * F / med, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
+                     "fraction_of_matmul_rate": flops / med / rate})
+    res["rollout"] = rows
+    res["tracemalloc_peak_mb"] = tracemalloc.get_traced_memory()[1] / 2 ** 20
+    tracemalloc.stop()
+    res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if device.type == "cuda":
+        res["cuda_max_memory_allocated_mb"] = torch.cuda.max_memory_allocated(device) / 2 ** 20
+    return res
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", required=True, help="output JSON path")
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    parser.add_argument("--checkpoint", default="", help="predictor stem (default: a fresh model of Table I size)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--reps", type=int, default=15)
+
+
+def main(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    if args.device == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("bench predictor: --device cuda but CUDA is not available")
+    model = load_predictor(args.checkpoint) if args.checkpoint else ControlPredictor()
+    res = run(model, torch.device(args.device), args.reps)
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    print(f"{res['parameters']} params; forward {res['forward_batch1_ms']['median']:.2f} ms; " + "; ".join(
+        f"{r['candidates']}x{r['steps']}: {r['median_ms']:.1f} ms ({r['fraction_of_matmul_rate']:.1%} of matmul)"
+        for r in res["rollout"]))
+    return 0

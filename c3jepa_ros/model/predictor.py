@@ -1,0 +1,392 @@
+"""Control-conditioned JEPA predictor over OCPD states (paper Sec. III-D, Table I).
+
+Inference API (used by evaluation and the MPC planner)::
+
+    pred = predictor.rollout(hist_states,   # [B, H, 5, 128] observed OCPD states, oldest first
+                             hist_ctrl,     # [B, H, 18]     control in force at each history state
+                             future_ctrl)   # [B, N, F, 18]  N candidate command sequences
+    # pred: [B, N, F, 5, 128], pred[:, n, j] = predicted state j+1 steps after the last history state
+
+Control timing. ``c_t`` (CONVENTIONS.md: zero-order hold of the commands at the stamp of
+state t) is the command acting over [t, t+1), so the transition z_t -> z_{t+1} is driven by
+c_{<=t}. In a rollout ``future_ctrl[:, n, j]`` is the command applied at frame H-1+j (the
+plan's first command acts from the last observed state on); it therefore replaces
+``hist_ctrl[:, H-1]``, which is validated but does not enter the prediction. A recorded
+window ``states[0:H+F]``, ``ctrl[0:H+F]`` is replayed with ``future_ctrl = ctrl[H-1:H+F-1]``.
+
+Model. Tokens of each frame (5 per state, rows target, gripper, ctx3..5) get a learned
+token-type and time embedding; a pre-norm transformer (GELU) attends frame-causally (tokens
+of frame t see frames <= t, all tokens of their own frame included); an MLP embeds the
+18-dim control of each frame into AdaLN-Zero shift/scale/gate for the tokens of that frame
+(zero-initialised as in DiT, so every block starts as the identity). The head predicts the
+change of each token in a normalised token space, so the untrained model is persistence.
+Rollouts are autoregressive on the model's own predictions with a key/value cache: each
+step computes only the new frame's 5 tokens. Rollouts longer than the trained window are
+re-anchored on the last H states (documented in docs/PREDICTOR.md).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PredictorConfig:
+    """Architecture of the predictor; stored in the checkpoint's meta."""
+
+    token_dim: int = 128
+    n_tokens: int = 5
+    ctrl_dim: int = 18
+    width: int = 128
+    depth: int = 6
+    heads: int = 8
+    mlp_ratio: float = 1.25
+    dropout: float = 0.0  # on attention and MLP outputs, training only (no parameters)
+    ctrl_hidden: int = 128
+    history: int = 4
+    future: int = 12
+
+    @property
+    def max_frames(self) -> int:
+        return self.history + self.future
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "PredictorConfig":
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown predictor config keys: {sorted(unknown)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def validate_controls(ctrl: Tensor, name: str) -> tuple[Tensor, int]:
+    """Reject non-finite controls; clip to [-1, 1] and return (clipped, number clipped)."""
+    if not torch.is_floating_point(ctrl):
+        raise TypeError(f"{name}: controls must be floating point, got {ctrl.dtype}")
+    finite = torch.isfinite(ctrl)
+    if not bool(finite.all()):
+        bad = (~finite).nonzero()[0].tolist()
+        raise ValueError(f"{name}: {int((~finite).sum())} non-finite control values (first at index {bad})")
+    outside = int((ctrl.abs() > 1.0).sum())
+    return ctrl.clamp(-1.0, 1.0), outside
+
+
+def _check_finite(x: Tensor, name: str) -> None:
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name}: {int((~torch.isfinite(x)).sum())} non-finite values")
+
+
+class AdaLNBlock(nn.Module):
+    """Pre-norm transformer block with AdaLN-Zero conditioning (DiT) and an optional KV cache."""
+
+    def __init__(self, width: int, heads: int, mlp_ratio: float, dropout: float = 0.0) -> None:
+        super().__init__()
+        if width % heads:
+            raise ValueError(f"width {width} is not divisible by heads {heads}")
+        self.heads = heads
+        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        hidden = int(round(width * mlp_ratio))
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.GELU(), nn.Linear(hidden, width), nn.Dropout(dropout))
+        self.drop = nn.Dropout(dropout)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
+        # AdaLN-Zero: shift, scale and gate start at zero, so the block starts as the identity.
+        nn.init.zeros_(self.ada[1].weight)
+        nn.init.zeros_(self.ada[1].bias)
+        one = torch.zeros(6, width)
+        one[[1, 4]] = 1.0  # scale chunks enter as (1 + scale)
+        self.register_buffer("_one", one.flatten(), persistent=False)
+
+    def modulation(self, cond: Tensor) -> Tensor:
+        """Per-frame condition [B, T, W] -> [B, T, 6W]: shift, 1 + scale, gate (x2)."""
+        return self.ada(cond) + self._one
+
+    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None,
+                cache: dict[str, Tensor] | None = None, pos: int = 0) -> Tensor:
+        """x [B, T*K, W] (K tokens per frame), mod = self.modulation(frame condition) [B, T, 6W].
+
+        The modulation is per frame (computed once for the frame's K tokens). With ``cache``
+        (buffer kv [2, B, h, Lmax, dh]) the new keys and values are written at positions
+        pos..pos+T*K and the queries attend to 0..pos+T*K."""
+        B, L, W = x.shape
+        T = mod.shape[1]
+        sh1, sc1, g1, sh2, sc2, g2 = mod[:, :, None].chunk(6, dim=-1)  # 6 x [B, T, 1, W]
+        h = torch.addcmul(sh1, self.norm1(x).view(B, T, -1, W), sc1).view(B, L, W)
+        qkv = self.qkv(h).view(B, L, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4)  # [3, B, h, L, dh]
+        if cache is None:
+            a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=mask)  # [B, h, L, dh]
+        else:  # decode step: a few queries, no mask; plain matmuls beat the CPU flash kernel here
+            cache["kv"][:, :, :, pos:pos + L] = qkv[1:]  # one copy for keys and values
+            k, v = cache["kv"][:, :, :, :pos + L]  # [B, h, pos+L, dh] each
+            att = (qkv[0] * (W // self.heads) ** -0.5) @ k.transpose(-1, -2)  # [B, h, L, pos+L]
+            if mask is not None:
+                att = att.masked_fill(~mask, float("-inf"))
+            a = att.softmax(dim=-1) @ v  # [B, h, L, dh]
+        a = self.drop(self.proj(a.transpose(1, 2).reshape(B, L, W))).view(B, T, -1, W)  # [B, T, K, W]
+        x = torch.addcmul(x.view(B, T, -1, W), g1, a)  # [B, T, K, W]
+        h = torch.addcmul(sh2, self.norm2(x), sc2).view(B, L, W)
+        return torch.addcmul(x, g2, self.mlp(h).view(B, T, -1, W)).view(B, L, W)
+
+
+class FinalLayer(nn.Module):
+    """AdaLN-modulated norm and a zero-initialised projection back to token space (DiT)."""
+
+    def __init__(self, width: int, token_dim: int) -> None:
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.ada = nn.Sequential(nn.SiLU(), nn.Linear(width, 2 * width))
+        self.out = nn.Linear(width, token_dim)
+        for lin in (self.ada[1], self.out):  # zero output at init: the model starts as persistence
+            nn.init.zeros_(lin.weight)
+            nn.init.zeros_(lin.bias)
+
+    def forward(self, x: Tensor, cond: Tensor) -> Tensor:
+        """x [B, T*K, W], cond [B, T, W] (per frame) -> [B, T*K, D]."""
+        B, L, W = x.shape
+        shift, scale = self.ada(cond)[:, :, None].chunk(2, dim=-1)  # [B, T, 1, W] each
+        return self.out((self.norm(x).view(B, cond.shape[1], -1, W) * (1 + scale) + shift).view(B, L, W))
+
+
+class ControlPredictor(nn.Module):
+    """OCPD state predictor conditioned on the 18-dim thruster + gripper command."""
+
+    def __init__(self, config: PredictorConfig | None = None) -> None:
+        super().__init__()
+        self.config = c = config or PredictorConfig()
+        self.in_proj = nn.Linear(c.token_dim, c.width)
+        self.type_emb = nn.Parameter(torch.randn(c.n_tokens, c.width) * 0.02)  # [K, W]
+        self.time_emb = nn.Parameter(torch.randn(c.max_frames, c.width) * 0.02)  # [T, W]
+        self.mask_token = nn.Parameter(torch.randn(c.token_dim) * 0.02)  # normalised token space
+        self.ctrl_mlp = nn.Sequential(nn.Linear(c.ctrl_dim, c.ctrl_hidden), nn.SiLU(),
+                                      nn.Linear(c.ctrl_hidden, c.width))
+        self.blocks = nn.ModuleList(AdaLNBlock(c.width, c.heads, c.mlp_ratio, c.dropout) for _ in range(c.depth))
+        self.final = FinalLayer(c.width, c.token_dim)
+        # Token normalisation (per-slot mean, per-slot scalar scale keeps cosine geometry); set
+        # from training data by the trainer and saved with the weights.
+        self.register_buffer("token_mean", torch.zeros(c.n_tokens, c.token_dim))  # [K, D]
+        self.register_buffer("token_scale", torch.ones(c.n_tokens, 1))  # [K, 1]
+        self.last_clipped = 0  # control values clipped by the last call (reported, not silent)
+        self.model_id, self.encoder_model_id = "untrained", ""  # set by save/load_predictor
+
+    @property
+    def history(self) -> int:
+        return self.config.history
+
+    @property
+    def future(self) -> int:
+        return self.config.future
+
+    # -- helpers -------------------------------------------------------------------------
+    def normalize(self, states: Tensor) -> Tensor:
+        return (states - self.token_mean) / self.token_scale  # [..., K, D]
+
+    def denormalize(self, states: Tensor) -> Tensor:
+        return states * self.token_scale + self.token_mean  # [..., K, D]
+
+    def set_normalization(self, mean: Tensor, scale: Tensor) -> None:
+        self.token_mean.copy_(mean.reshape_as(self.token_mean))
+        self.token_scale.copy_(scale.reshape_as(self.token_scale).clamp_min(1e-6))
+
+    def _embed(self, x_norm: Tensor, ctrl: Tensor, t0: int) -> tuple[Tensor, Tensor]:
+        """x_norm [B, T, K, D], ctrl [B, T, C] for frames t0..t0+T -> tokens [B, T*K, W], cond [B, T, W]."""
+        B, T, K, _ = x_norm.shape
+        if t0 + T > self.config.max_frames:
+            raise ValueError(f"frames {t0}..{t0 + T} exceed the model's {self.config.max_frames}-frame window")
+        x = self.in_proj(x_norm) + self.type_emb + self.time_emb[t0:t0 + T, None]  # [B, T, K, W]
+        return x.reshape(B, T * K, -1), self.ctrl_mlp(ctrl)  # [B, T*K, W], [B, T, W]
+
+    def _head(self, h: Tensor, cond: Tensor, base_norm: Tensor) -> Tensor:
+        """Transformer output -> next-state prediction (raw token space), residual on base."""
+        delta = self.final(h, cond).view_as(base_norm)  # [B, T, K, D]
+        return self.denormalize(base_norm + delta)
+
+    def _check_inputs(self, states: Tensor, ctrl: Tensor, name: str) -> None:
+        c = self.config
+        if states.shape[-2:] != (c.n_tokens, c.token_dim):
+            raise ValueError(f"{name}: states must end in [{c.n_tokens}, {c.token_dim}], got {tuple(states.shape)}")
+        if ctrl.shape[-1] != c.ctrl_dim:
+            raise ValueError(f"{name}: controls must end in [{c.ctrl_dim}], got {tuple(ctrl.shape)}")
+        _check_finite(states, f"{name} states")
+
+    # -- training forward ----------------------------------------------------------------
+    def forward(self, states: Tensor, ctrl: Tensor, masked: Tensor | None = None) -> Tensor:
+        """Teacher-forced next-state prediction.
+
+        states [B, T, K, D], ctrl [B, T, C], masked bool [B, T, K] (input tokens replaced by the
+        learned mask token) -> pred [B, T, K, D], pred[:, t] predicts states[:, t+1].
+        """
+        self._check_inputs(states, ctrl, "forward")
+        ctrl, self.last_clipped = validate_controls(ctrl, "forward ctrl")
+        B, T, K, _ = states.shape
+        x_norm = self.normalize(states)  # [B, T, K, D]
+        if masked is not None:
+            x_norm = torch.where(masked[..., None], self.mask_token.to(x_norm.dtype), x_norm)
+        x, cond = self._embed(x_norm, ctrl, 0)  # [B, T*K, W]
+        frame = torch.arange(T, device=states.device).repeat_interleave(K)  # [T*K]
+        mask = frame[:, None] >= frame[None, :]  # [T*K, T*K] frame-causal, True = attend
+        for blk in self.blocks:
+            x = blk(x, blk.modulation(cond), mask)
+        return self._head(x, cond, x_norm)
+
+    # -- inference -----------------------------------------------------------------------
+    @torch.inference_mode()
+    def rollout(self, hist_states: Tensor, hist_ctrl: Tensor, future_ctrl: Tensor,
+                use_cache: bool = True) -> Tensor:
+        """Free autoregressive rollout of N candidate command sequences (see module doc).
+
+        hist_states [B, H, K, D], hist_ctrl [B, H, C], future_ctrl [B, N, F, C] -> [B, N, F, K, D]
+        """
+        self._check_inputs(hist_states, hist_ctrl, "rollout hist")
+        B, H = hist_states.shape[:2]
+        if hist_ctrl.shape[:2] != (B, H):
+            raise ValueError(f"hist_ctrl {tuple(hist_ctrl.shape)} does not match hist_states {tuple(hist_states.shape)}")
+        if future_ctrl.dim() != 4 or future_ctrl.shape[0] != B or future_ctrl.shape[-1] != self.config.ctrl_dim:
+            raise ValueError(f"future_ctrl must be [B={B}, N, F, {self.config.ctrl_dim}], got {tuple(future_ctrl.shape)}")
+        if not 1 <= H <= self.config.history:
+            raise ValueError(f"history length {H} must be in 1..{self.config.history} (the trained history)")
+        hist_ctrl, n1 = validate_controls(hist_ctrl, "rollout hist_ctrl")
+        future_ctrl, n2 = validate_controls(future_ctrl, "rollout future_ctrl")
+        if n1 + n2:
+            log.warning("predictor rollout clipped %d control values to [-1, 1]", n1 + n2)
+        _, N, Fh, C = future_ctrl.shape
+        K, D = hist_states.shape[-2:]
+        step = self.config.future  # steps that fit the trained window
+        pieces = []
+        states, prefix, rem = hist_states, hist_ctrl[:, :H - 1], future_ctrl  # rem [b, n, F_rem, C]
+        while True:
+            k = min(step, rem.shape[2])
+            pred = self._rollout_window(states, prefix, rem[:, :, :k], use_cache)  # [b, n, k, K, D]
+            pieces.append(pred.reshape(B, N, k, K, D))
+            if rem.shape[2] == k:
+                break
+            # Re-anchor on the last H frames of each candidate's own trajectory.
+            b, n = rem.shape[:2]
+            seq_s = torch.cat([states.repeat_interleave(n, 0), pred.flatten(0, 1)], 1)  # [b*n, H+k, K, D]
+            seq_c = torch.cat([prefix.repeat_interleave(n, 0), rem[:, :, :k].flatten(0, 1)], 1)  # [b*n, H-1+k, C]
+            states, prefix = seq_s[:, -H:], seq_c[:, seq_c.shape[1] - (H - 1):]
+            rem = rem[:, :, k:].reshape(b * n, 1, -1, C)
+        self.last_clipped = n1 + n2
+        return torch.cat(pieces, dim=2)
+
+    def _rollout_window(self, hist: Tensor, prefix_ctrl: Tensor, fut: Tensor, use_cache: bool) -> Tensor:
+        """hist [B, H, K, D], prefix_ctrl [B, H-1, C] (controls of frames 0..H-2), fut [B, N, F, C]
+        (control of frames H-1..H+F-2) with H+F <= max_frames -> [B, N, F, K, D]."""
+        B, H, K, D = hist.shape
+        N, Fh = fut.shape[1:3]
+        M = B * N
+        off = self.config.history - H  # a shorter history keeps the anchor at its trained position
+        hist_norm = self.normalize(hist)  # [B, H, K, D]
+        last = hist_norm[:, -1].repeat_interleave(N, 0)  # [M, K, D]
+        preds = []
+        if not use_cache:
+            seq = hist_norm.repeat_interleave(N, 0)  # [M, H, K, D]
+            ctrl = prefix_ctrl.repeat_interleave(N, 0)  # [M, H-1, C]
+            for j in range(Fh):
+                c = torch.cat([ctrl, fut.flatten(0, 1)[:, :j + 1]], dim=1)  # [M, H+j, C]
+                x, cond = self._embed(seq, c, off)
+                frame = torch.arange(seq.shape[1], device=seq.device).repeat_interleave(K)
+                mask = frame[:, None] >= frame[None, :]
+                for blk in self.blocks:
+                    x = blk(x, blk.modulation(cond), mask)
+                nxt = self.final(x[:, -K:], cond[:, -1:]).view(M, K, D) + seq[:, -1]  # [M, K, D]
+                preds.append(nxt)
+                seq = torch.cat([seq, nxt[:, None]], dim=1)
+            return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
+        c = self.config
+        L = (H + Fh - 1) * K  # cached tokens: frames 0..H+F-2
+        dh = c.width // c.heads
+        caches = [{"kv": hist.new_empty(2, M, c.heads, L, dh)} for _ in self.blocks]
+        P = (H - 1) * K
+        if H > 1:  # shared prefix: computed once per batch element, then copied to the candidates
+            x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
+            frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
+            mask = frame[:, None] >= frame[None, :]
+            pre = [{"kv": hist.new_empty(2, B, c.heads, P, dh)} for _ in self.blocks]
+            for blk, pc, cc in zip(self.blocks, pre, caches):
+                x = blk(x, blk.modulation(cond), mask, cache=pc, pos=0)
+                # broadcast copy into each candidate's slot, no temporary
+                cc["kv"].view(2, B, N, *cc["kv"].shape[2:])[:, :, :, :, :P] = pc["kv"][:, :, None]
+        # The plan's controls are known up front: embed them and compute every block's
+        # modulation for all steps in one batched call each.
+        cond = self.ctrl_mlp(fut.reshape(M, Fh, -1))  # [M, F, W]
+        mods = [blk.modulation(cond) for blk in self.blocks]  # depth x [M, F, 6W]
+        cur = last  # [M, K, D] normalised state of frame H-1+j
+        for j in range(Fh):
+            t = off + H - 1 + j
+            x = (self.in_proj(cur) + self.type_emb + self.time_emb[t]).view(M, K, -1)  # [M, K, W]
+            for blk, mod, cc in zip(self.blocks, mods, caches):
+                x = blk(x, mod[:, j:j + 1], None, cache=cc, pos=P + j * K)
+            cur = cur + self.final(x, cond[:, j:j + 1]).view(M, K, D)
+            preds.append(cur)
+        return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
+
+
+def predictor_loss(model: ControlPredictor, pred: Tensor, target: Tensor,
+                   cos_weight: float = 1.0) -> tuple[Tensor, dict[str, float]]:
+    """Token MSE + cosine distance in the model's normalised token space.
+
+    pred, target [..., K, D] -> (scalar loss, {"mse", "cos"})."""
+    p, t = model.normalize(pred), model.normalize(target)
+    mse = (p - t).pow(2).mean()
+    cos = (1 - F.cosine_similarity(p, t, dim=-1)).mean()
+    loss = mse + cos_weight * cos
+    return loss, {"mse": float(mse.detach()), "cos": float(cos.detach())}
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def save_predictor(model: ControlPredictor, path_stem, encoder_model_id: str, extra: dict | None = None) -> str:
+    """Write ``<stem>.safetensors`` + ``<stem>.json`` (meta: config, encoder_model_id); returns the model id."""
+    from c3jepa_ros.model.checkpoint import save_checkpoint
+
+    if not encoder_model_id:
+        raise ValueError("a predictor checkpoint needs the encoder_model_id of the tokens it was trained on")
+    meta = {"kind": "predictor", "encoder_model_id": encoder_model_id, **(extra or {})}
+    model_id = save_checkpoint(path_stem, model.state_dict(), model.config.to_dict(), meta)
+    model.model_id, model.encoder_model_id = model_id, encoder_model_id
+    return model_id
+
+
+def load_predictor(path_stem, expected_encoder_id: str | None = None,
+                   device: str | torch.device = "cpu") -> ControlPredictor:
+    """Load a predictor checkpoint (no code executed); shapes are checked against the config.
+
+    With ``expected_encoder_id`` a checkpoint trained on another encoder's tokens is refused
+    (its latent space is a different one). The model gets ``model_id``, ``encoder_model_id``
+    and ``meta`` attributes and is returned in eval mode."""
+    from c3jepa_ros.model.checkpoint import CheckpointError, check_state_dict, load_checkpoint
+
+    sd, meta = load_checkpoint(path_stem)
+    if meta.get("kind", "predictor") != "predictor":
+        raise CheckpointError(f"checkpoint {path_stem} is a {meta.get('kind')!r}, not a predictor")
+    enc = meta.get("encoder_model_id", "")
+    if not enc:
+        raise CheckpointError(f"predictor checkpoint {path_stem} does not record its encoder_model_id")
+    if expected_encoder_id is not None and enc != expected_encoder_id:
+        raise CheckpointError(f"predictor checkpoint {path_stem} was trained on tokens of encoder {enc!r}, "
+                              f"but the tokens given come from encoder {expected_encoder_id!r}; retrain or "
+                              f"pick the matching checkpoint")
+    try:
+        config = PredictorConfig.from_dict(meta["config"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"predictor checkpoint {path_stem}: bad config: {exc}") from exc
+    model = ControlPredictor(config)
+    check_state_dict(model, sd)
+    model.load_state_dict(sd)
+    model.model_id, model.encoder_model_id, model.meta = meta["model_id"], enc, meta
+    return model.to(device).eval()

@@ -1,0 +1,239 @@
+"""``c3jepa train predictor --config params/predictor.yaml [--resume]``.
+
+Trains the control-conditioned predictor on windows of ``history + future`` consecutive
+OCPD states from the encoder's token caches (recording-disjoint splits of the release
+manifest), or on the synthetic linear system (``data.synthetic: true``) for development.
+Loss: token MSE + cosine distance on the ``future`` next-state predictions of each window
+(teacher forced), with one anchored masked slot per window (below), plus optionally the same
+loss on ``train.unroll_steps`` free-rollout steps (the unroll-regularised variant).
+
+Anchored masked slot (our reading of Table I): per window one slot index s is drawn; in
+every history frame except the anchor (the last history frame, whose state the rollout
+starts from) token s is replaced by a learned mask token. The slot is never masked in the
+anchor or the future, so the model must take that slot's identity from the anchor frame
+rather than from older frames (the situation after an occlusion or a track re-acquisition).
+
+Context variants (``model.history: 16 | 32``) start from a short-context checkpoint
+(``init_from``): every weight is copied; the time embedding is aligned on the anchor frame
+(positions from the anchor on copy the short model's; older history positions copy its
+first one). AdamW, lr 5e-4, wd 0.05 (Table I); CPU, CUDA or DDP under torchrun (gloo/nccl);
+resumable from ``<run_dir>/train_state.pt``; the best validation checkpoint is written to
+``out`` with the ``encoder_model_id`` of the tokens in its meta.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler
+
+from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, load_token_recordings,
+                                           synthetic_recordings, token_statistics, tokens_encoder_id)
+from c3jepa_ros.model.predictor import (ControlPredictor, PredictorConfig, count_parameters, load_predictor,
+                                        predictor_loss, save_predictor)
+from c3jepa_ros.train import common
+
+DEFAULTS: dict = {
+    "model": PredictorConfig().to_dict(),
+    "data": {"tokens_dir": "", "release_dir": "", "encoder_model_id": "", "synthetic": False,
+             "synthetic_recordings": 24, "synthetic_length": 80, "stride": 1, "val_stride": 4},
+    "train": {"epochs": 30, "batch_size": 256, "lr": 5e-4, "weight_decay": 0.05, "cos_weight": 1.0,
+              "mask_prob": 1.0, "input_noise": 0.0, "unroll_steps": 0, "unroll_weight": 0.5, "grad_clip": 1.0,
+              "warmup_steps": 50, "max_minutes": 0.0, "seed": 0, "num_threads": 2, "device": "auto",
+              "log_every": 20, "max_steps": 0},
+    "init_from": "",
+    "out": "out/predictor/predictor",
+    "run_dir": "out/predictor",
+}
+
+
+class TrainStep(nn.Module):
+    """Loss of one batch; a module so that DDP sees the unroll branch inside forward()."""
+
+    def __init__(self, model: ControlPredictor, cfg: dict) -> None:
+        super().__init__()
+        self.model, self.cfg = model, cfg
+
+    def forward(self, states: torch.Tensor, ctrl: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        m, c = self.model, self.cfg
+        H, L = m.config.history, states.shape[1]
+        B, K = states.shape[0], states.shape[2]
+        masked = torch.zeros(B, L, K, dtype=torch.bool, device=states.device)  # [B, L, K]
+        if c["mask_prob"] > 0 and H > 1:
+            slot = torch.randint(0, K, (B,), device=states.device)  # [B]
+            use = torch.rand(B, device=states.device) < c["mask_prob"]  # [B]
+            masked[torch.arange(B), :, slot] = use[:, None].expand(B, L)
+            masked[:, H - 1:] = False  # anchor frame and future stay visible
+        inputs = states
+        if c["input_noise"] > 0:  # noisy inputs, clean targets: robustness to the model's own errors
+            inputs = states + c["input_noise"] * m.token_scale * torch.randn_like(states)
+        pred = m(inputs, ctrl, masked)  # [B, L, K, D]
+        loss, parts = predictor_loss(m, pred[:, H - 1:L - 1], states[:, H:L], c["cos_weight"])
+        k = int(c["unroll_steps"])
+        if k > 0:  # free rollout on the model's own predictions, with gradients
+            roll = m._rollout_window(inputs[:, :H], ctrl[:, :H - 1], ctrl[:, None, H - 1:H - 1 + k],
+                                     use_cache=False)[:, 0]  # [B, k, K, D]
+            u_loss, u_parts = predictor_loss(m, roll, states[:, H:H + k], c["cos_weight"])
+            loss = loss + c["unroll_weight"] * u_loss
+            parts.update({"unroll_mse": u_parts["mse"], "unroll_cos": u_parts["cos"]})
+        return loss, parts
+
+
+def init_from_short(model: ControlPredictor, stem: str) -> str:
+    """Copy a (shorter-context) checkpoint into ``model``; returns its encoder id."""
+    short = load_predictor(stem)
+    sd = short.state_dict()
+    own = model.state_dict()
+    Hs, Hl = short.config.history, model.config.history
+    te_s = sd.pop("time_emb")  # [Ts, W]
+    te = torch.empty_like(own["time_emb"])  # [Tl, W]
+    for p in range(te.shape[0]):  # align the anchor frames; older history copies the first position
+        te[p] = te_s[min(max(p - (Hl - Hs), 0), te_s.shape[0] - 1)]
+    sd["time_emb"] = te
+    model.load_state_dict(sd)
+    return short.encoder_model_id
+
+
+def _recordings(cfg: dict):
+    d = cfg["data"]
+    if d["synthetic"]:
+        recs = synthetic_recordings(d["synthetic_recordings"], d["synthetic_length"], seed=cfg["train"]["seed"])
+        return recs, "synthetic"
+    if not d["tokens_dir"] or not d["release_dir"]:
+        raise TokenDataError("data.tokens_dir and data.release_dir must be set (or data.synthetic: true)")
+    recs = load_token_recordings(d["tokens_dir"], d["release_dir"], ("train", "val"))
+    enc = d["encoder_model_id"] or recs[0].encoder_model_id or tokens_encoder_id(d["tokens_dir"])
+    if not enc:
+        raise TokenDataError(f"cannot tell which encoder wrote {d['tokens_dir']}: no model id in the npz files, "
+                             f"meta.json or READY; set data.encoder_model_id")
+    return recs, enc
+
+
+@torch.no_grad()
+def evaluate(model: ControlPredictor, loader: DataLoader, device: torch.device) -> dict[str, float]:
+    """Teacher-forced loss and free-rollout MSE at the last horizon against persistence."""
+    model.eval()
+    H = model.config.history
+    tot = {"val_loss": 0.0, "val_mse": 0.0, "val_roll_mse": 0.0, "val_persist_mse": 0.0}
+    n = 0
+    for states, ctrl in loader:
+        states, ctrl = states.to(device), ctrl.to(device)
+        loss, parts = predictor_loss(model, model(states, ctrl)[:, H - 1:-1], states[:, H:])
+        roll = model.rollout(states[:, :H], ctrl[:, :H], ctrl[:, None, H - 1:-1])[:, 0]  # [B, F, K, D]
+        zn, last = model.normalize(states[:, -1]), model.normalize(states[:, H - 1])
+        b = states.shape[0]
+        tot["val_loss"] += float(loss) * b
+        tot["val_mse"] += parts["mse"] * b
+        tot["val_roll_mse"] += float((model.normalize(roll[:, -1]) - zn).pow(2).mean()) * b
+        tot["val_persist_mse"] += float((last - zn).pow(2).mean()) * b
+        n += b
+    model.train()
+    return {k: v / max(n, 1) for k, v in tot.items()}
+
+
+def train(cfg: dict, resume: bool = False) -> dict:
+    tc = cfg["train"]
+    torch.set_num_threads(int(tc["num_threads"]))
+    ctx = common.init_distributed(tc["device"])
+    common.seed_everything(int(tc["seed"]) + ctx.rank)
+    mconf = PredictorConfig.from_dict(cfg["model"])
+    recs, enc = _recordings(cfg)
+    train_recs = [r for r in recs if r.split == "train"]
+    val_recs = [r for r in recs if r.split == "val"] or train_recs[-1:]
+    L = mconf.max_frames
+    ds = WindowDataset(train_recs, L, cfg["data"]["stride"])
+    vds = WindowDataset(val_recs, L, cfg["data"]["val_stride"])
+    if len(ds) == 0 or len(vds) == 0:
+        raise TokenDataError(f"no {L}-state windows: {len(ds)} train, {len(vds)} val")
+    model = ControlPredictor(mconf)
+    if cfg["init_from"]:
+        enc_init = init_from_short(model, cfg["init_from"])
+        if enc_init != enc:
+            raise TokenDataError(f"init_from {cfg['init_from']} was trained on encoder {enc_init!r}, tokens are {enc!r}")
+    else:
+        model.set_normalization(*token_statistics(train_recs))
+    model.to(ctx.device)
+    step_mod = common.wrap_ddp(TrainStep(model, tc), ctx)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
+    sampler = DistributedSampler(ds, shuffle=True) if ctx.distributed else None
+    loader = DataLoader(ds, batch_size=tc["batch_size"], shuffle=sampler is None, sampler=sampler, drop_last=len(ds) > tc["batch_size"])
+    vloader = DataLoader(vds, batch_size=256)
+    total = tc["epochs"] * len(loader) if not tc["max_steps"] else tc["max_steps"]
+    run_dir = Path(cfg["run_dir"])
+    state_path = run_dir / "train_state.pt"
+    step, epoch0, best = 0, 0, float("inf")
+    if resume:
+        step, extra = common.load_train_state(state_path, model, opt)
+        epoch0, best = int(extra.get("epoch", 0)), float(extra.get("best", best))
+    start = step  # warmup + cosine over the whole run, continued across a resume
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + start + 1) / max(tc["warmup_steps"], 1))
+        * 0.5 * (1 + math.cos(math.pi * min((s + start) / max(total, 1), 1.0))))
+    logger = common.RunLogger(run_dir, enabled=ctx.is_main)
+    val_logger = common.RunLogger(run_dir / "val", enabled=ctx.is_main)  # own CSV: other columns
+    if ctx.is_main:
+        print(f"predictor: {count_parameters(model)} params, {len(ds)} train windows ({len(train_recs)} recordings), "
+              f"{len(vds)} val windows, encoder {enc}, {total} steps")
+    t0, stop = time.time(), False
+    meta = {"train_recordings": len(train_recs), "val_recordings": len(val_recs), "windows": len(ds),
+            "train_config": {k: cfg[k] for k in ("data", "train", "init_from")}}
+    metrics: dict = {}
+    for epoch in range(epoch0, tc["epochs"]):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        for states, ctrl in common.progress(loader, ctx, desc=f"epoch {epoch}", leave=False, mininterval=30):
+            loss, parts = step_mod(states.to(ctx.device), ctrl.to(ctx.device))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), tc["grad_clip"])
+            opt.step()
+            sched.step()
+            step += 1
+            if step % tc["log_every"] == 0:
+                logger.log(step, {"loss": common.all_reduce_mean(float(loss.detach()), ctx), **parts,
+                                  "lr": sched.get_last_lr()[0]})
+            over_time = tc["max_minutes"] and time.time() - t0 > 60 * tc["max_minutes"]
+            if over_time or (tc["max_steps"] and step >= tc["max_steps"]):
+                stop = True
+                break
+        metrics = evaluate(model, vloader, ctx.device)
+        metrics.update(epoch=epoch, step=step, minutes=(time.time() - t0) / 60)
+        if ctx.is_main:
+            val_logger.log(step, metrics)
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
+            if metrics["val_loss"] < best:
+                best = metrics["val_loss"]
+                save_predictor(model, cfg["out"], enc, {**meta, "val": metrics})
+            common.save_train_state(state_path, model, opt, step, {"epoch": epoch + 1, "best": best})
+        common.barrier(ctx)
+        if stop:
+            break
+    logger.close()
+    val_logger.close()
+    common.cleanup_distributed(ctx)
+    return {"best_val_loss": best, "last": metrics, "out": cfg["out"], "encoder_model_id": enc,
+            "is_main": ctx.is_main}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default=None, help="YAML over the defaults (params/predictor.yaml)")
+    parser.add_argument("--resume", action="store_true", help="continue from <run_dir>/train_state.pt")
+    parser.add_argument("--out", default=None, help="checkpoint stem (overrides the config)")
+    parser.add_argument("--device", default=None, help="auto | cpu | cuda (overrides the config)")
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = common.load_config(args.config, DEFAULTS)
+    if args.out:
+        cfg["out"] = args.out
+    if args.device:
+        cfg["train"]["device"] = args.device
+    result = train(cfg, resume=args.resume)
+    if result["is_main"]:
+        print(f"best val loss {result['best_val_loss']:.4g}; checkpoint {result['out']}")
+    return 0
