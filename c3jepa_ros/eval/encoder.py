@@ -1,0 +1,222 @@
+"""``c3jepa eval encoder``: representation metrics of Table II and the held-out-view protocol.
+
+    c3jepa eval encoder --checkpoint STEM --release DIR --split test --json PATH [--features DIR]
+
+All references are the exact privileged label masks downsampled to the patch grid by
+majority label (the label with the largest area in the patch; g = 1 where it is the
+object). A frame of a view counts for an object when its mask exists and the object owns
+at least one patch. Dice values are per-frame means over counted frames; ``*_pooled``
+variants pool intersections and sizes over all counted frames.
+
+- group Dice (task-group Dice): prediction p = patches whose slot-attention argmax is the
+  object's slot (identity as the model assigns it); Dice = 2 sum(p g) / (sum p + sum g). ``group_dice_best_slot`` instead takes, per object, the
+  single slot index with the best mean Dice (an oracle matching, reported so the unguided
+  arm is not judged only on slot order).
+- decoder Dice: same formula with p = sigmoid(merge-decoder mask logit) > 0.5, the merge
+  decoder D_v applied to the token fused over all present views, for every view v.
+- feature MSE: slot decoder reconstruction vs frozen features, mean over patches and dims.
+- held-out view protocol, each camera h in turn: fusion without h, D_h decodes h.
+  held-out Dice vs the zero-information floor (soft Dice of the average of the other
+  visible views' own group masks); held-out feature MSE on the object's patches
+  vs the floor (the other views' mean features); spurious mask mass = mean predicted mask
+  probability on frames where the object is absent from h (floor: averaged local masks).
+- RankMe effective rank of fused target/gripper tokens over all test states.
+- slot stability: consecutive-state token cosine per bound slot, consecutive group-mask IoU,
+  and the fraction of views where affinity argmax agrees with the designated slot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from c3jepa_ros.data.features import load_cache, patch_fractions, read_meta
+from c3jepa_ros.data.manifest import load_manifest
+from c3jepa_ros.model.encoder import GRIPPER, TARGET, load_encoder
+
+OBJECTS = {"target": (TARGET, 1), "gripper": (GRIPPER, 2)}  # name -> (slot, label)
+
+
+def soft_dice(p: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """p, g [..., P] in [0, 1] -> Dice [...]."""
+    return 2 * (p * g).sum(-1) / (p.sum(-1) + g.sum(-1)).clamp_min(1e-6)
+
+
+def rankme(x: torch.Tensor) -> float:
+    """Effective rank (RankMe, Garrido et al.) of rows x [N, D]."""
+    s = torch.linalg.svdvals(x.double())
+    p = s / s.sum() + 1e-12
+    return float(torch.exp(-(p * p.log()).sum()))
+
+
+def recording_arrays(enc, entry, release: Path, manifest, feature_dir: Path | None) -> dict:
+    """Features, presence and privileged patch fractions, from the cache when it matches."""
+    cached = feature_dir / f"{entry.id}.npz" if feature_dir else None
+    if cached is not None and cached.exists() and read_meta(cached)["backbone_id"] == enc.backbone_id:
+        c = load_cache(cached, enc.backbone_id)
+        if "priv_frac" in c:
+            return {"feats": torch.from_numpy(c["feats"]).float(), "present": torch.from_numpy(c["present"]),
+                    "priv": torch.from_numpy(c["priv_frac"]).float(), "mask_valid": torch.from_numpy(c["mask_valid"]),
+                    "visibility": torch.from_numpy(c["visibility"])}
+    from c3jepa_ros.data.recording import load_recording
+
+    rec = load_recording(release / entry.path, cameras=tuple(manifest.cameras), state_dt=manifest.state_dt)
+    if rec.masks is None or rec.visibility is None:
+        raise RuntimeError(f"recording {entry.id} has no privileged label masks/visibility; cannot evaluate")
+    t, v = rec.present.shape
+    feats = enc.features(rec.images.reshape(t * v, *rec.images.shape[2:]))
+    priv = patch_fractions(rec.masks.reshape(t * v, *rec.masks.shape[2:]), enc.model.grid)
+    return {"feats": feats.view(t, v, *feats.shape[1:]), "present": torch.from_numpy(rec.present),
+            "priv": torch.from_numpy(priv).view(t, v, -1, 4), "visibility": torch.from_numpy(rec.visibility),
+            "mask_valid": torch.from_numpy(rec.mask_present & rec.present)}
+
+
+class Acc:
+    """Sums and counts of named metrics."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = {}
+        self.n: dict[str, float] = {}
+        self.ratio: dict[str, list[float]] = {}
+
+    def add(self, key: str, values: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        values = values.double()
+        m = torch.ones_like(values) if mask is None else mask.double()
+        self.s[key] = self.s.get(key, 0.0) + float((values * m).sum())
+        self.n[key] = self.n.get(key, 0.0) + float(m.sum())
+
+    def add_dice(self, key: str, p: torch.Tensor, g: torch.Tensor, mask: torch.Tensor) -> None:
+        """Per-frame Dice under ``key`` and pooled Dice under ``key_pooled``; p, g [..., P], mask [...]."""
+        self.add(key, soft_dice(p, g), mask)
+        m = mask.double()
+        num, den = self.ratio.setdefault(f"{key}_pooled", [0.0, 0.0])
+        self.ratio[f"{key}_pooled"] = [num + float(2 * ((p * g).sum(-1) * m).sum()),
+                                       den + float(((p.sum(-1) + g.sum(-1)) * m).sum())]
+
+    def result(self) -> dict[str, float | None]:
+        out = {k: (self.s[k] / self.n[k] if self.n[k] else None) for k in self.s}
+        out.update({k: (num / den if den else None) for k, (num, den) in self.ratio.items()})
+        return dict(sorted(out.items()))
+
+
+@torch.no_grad()
+def evaluate_recording(enc, d: dict, acc: Acc, fused_store: dict) -> None:
+    m = enc.model
+    feats, present, valid = d["feats"][None], d["present"][None], d["mask_valid"]
+    labels = d["priv"].argmax(-1)  # [T, V, P] majority label per patch
+    t_len, v_n, p_n, _ = d["feats"].shape
+    out = m.forward_sequence(feats, present, identity=enc.identity, decode=True)
+    attn, idx = out["attn"][0], out["obj_index"][0]  # [T, V, K, P], [T, V, 2]
+    assign = attn.argmax(2)  # [T, V, P]
+    pres = d["present"]
+    acc.add("feature_mse", (out["recon"][0] - d["feats"]).square().mean((-1, -2)), pres)
+    fused = out["fused"][0]  # [T, 2, D]
+    for o, (name, (slot, label)) in enumerate(OBJECTS.items()):
+        g = (labels == label).float()  # [T, V, P]
+        seen = valid & (g.sum(-1) >= 1)  # [T, V]
+        own = (assign == idx[..., o:o + 1]).float()  # [T, V, P] group mask of the identified slot
+        acc.add_dice(f"{name}_group_dice", own, g, seen)
+        for k in range(m.num_slots):
+            acc.add(f"{name}_slot{k}_dice", soft_dice((assign == k).float(), g), seen)
+        acc.add(f"{name}_identity_agreement", (idx[..., o] == slot).float(), pres)
+        for v in range(v_n):
+            _, logits = m.merge_decoder(fused, torch.full((t_len,), v, dtype=torch.long))  # [T, 2, P]
+            acc.add_dice(f"{name}_decoder_dice", (logits[:, o] > 0).float(), g[:, v], seen[:, v])
+        tok = out["tokens"][0, :, :, slot]  # [T, V, D]
+        both = pres[1:] & pres[:-1]
+        acc.add(f"{name}_token_cos_consecutive", torch.cosine_similarity(tok[1:], tok[:-1], dim=-1), both)
+        inter = (own[1:] * own[:-1]).sum(-1)
+        union = ((own[1:] + own[:-1]) > 0).float().sum(-1)
+        acc.add(f"{name}_mask_iou_consecutive", inter / union.clamp_min(1), both & (union > 0))
+        vis_label = d["visibility"][..., o] > 0.002
+        acc.add(f"{name}_visibility_accuracy", ((out["vis_logits"][0, ..., o] > 0) == vis_label).float(), pres)
+        fused_store.setdefault(name, []).append(fused[:, o])
+    # Held-out-view protocol.
+    for h in range(v_n):
+        allowed = present.clone()
+        allowed[..., h] = False
+        ok = pres[:, h] & allowed[0].any(-1)  # [T] h present and another view to fuse
+        if not bool(ok.any()):
+            continue
+        allowed[0, ~ok] = present[0, ~ok]  # frames that cannot hold h out are masked below anyway
+        target = torch.full((1, t_len), h, dtype=torch.long)
+        ho = m.forward_sequence(feats, present, allowed=allowed, target_view=target, identity=enc.identity)
+        others = allowed[0].float()  # [T, V]
+        for o, (name, (slot, label)) in enumerate(OBJECTS.items()):
+            g = (labels[:, h] == label).float()  # [T, P]
+            seen = ok & valid[:, h] & (g.sum(-1) >= 1)
+            absent = ok & valid[:, h] & (g.sum(-1) == 0)
+            pred = ho["merge_logits"][0, :, o].sigmoid()  # [T, P]
+            local = (ho["attn"][0].argmax(2) == ho["obj_index"][0, ..., o:o + 1]).float()  # [T, V, P]
+            floor = (local * others[..., None]).sum(1) / others.sum(1, keepdim=True).clamp_min(1)  # [T, P]
+            cam = enc.cameras[h]
+            for key, val, msk in [("heldout_dice", soft_dice((pred > 0.5).float(), g), seen),
+                                  ("heldout_dice_floor", soft_dice(floor, g), seen),
+                                  ("heldout_spurious_mass", pred.mean(-1), absent),
+                                  ("heldout_spurious_mass_floor", floor.mean(-1), absent)]:
+                acc.add(f"{name}_{key}", val, msk)
+                acc.add(f"{name}_{key}_{cam}", val, msk)
+            x_h = d["feats"][:, h]  # [T, P, dp]
+            mean_other = (d["feats"] * others[..., None, None]).sum(1) / others.sum(1).clamp_min(1)[:, None, None]
+            for key, f_hat in [("heldout_feature_mse", ho["merge_feats"][0, :, o]), ("heldout_feature_mse_floor", mean_other)]:
+                err = (f_hat - x_h).square().mean(-1)  # [T, P]
+                acc.add(f"{name}_{key}", (g * err).sum(-1) / g.sum(-1).clamp_min(1e-6), seen)
+
+
+def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", feature_dir: str | Path | None = None,
+             max_recordings: int | None = None) -> dict:
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    enc = load_encoder(checkpoint)
+    release = Path(release)
+    manifest = load_manifest(release / "manifest.json")
+    entries = [r for r in manifest.recordings if r.split == split][:max_recordings]
+    if not entries:
+        raise RuntimeError(f"release {release} has no {split!r} recordings")
+    acc, fused, t0, states = Acc(), {}, time.time(), 0
+    for entry in entries:
+        d = recording_arrays(enc, entry, release, manifest, Path(feature_dir) if feature_dir else None)
+        evaluate_recording(enc, d, acc, fused)
+        states += int(d["present"].shape[0])
+    res = acc.result()
+    metrics = {k: v for k, v in res.items() if "_slot" not in k}
+    for name in OBJECTS:
+        per_slot = [res.get(f"{name}_slot{k}_dice") for k in range(enc.model.num_slots)]
+        per_slot = [x if x is not None else -1.0 for x in per_slot]
+        metrics[f"{name}_group_dice_best_slot"] = max(per_slot)
+        metrics[f"{name}_best_slot"] = int(np.argmax(per_slot))
+        metrics[f"{name}_rankme"] = rankme(torch.cat(fused[name], 0))
+        if metrics.get(f"{name}_heldout_dice_floor"):
+            metrics[f"{name}_heldout_dice_over_floor"] = metrics[f"{name}_heldout_dice"] / metrics[f"{name}_heldout_dice_floor"]
+    return {"checkpoint": str(checkpoint), "model_id": enc.model_id, "backbone_id": enc.backbone_id,
+            "arm": json.loads(Path(str(checkpoint) + ".json").read_text()).get("arm"),
+            "release": str(release), "split": split, "recordings": len(entries), "states": states,
+            "eval_s": round(time.time() - t0, 1), "metrics": metrics}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--checkpoint", required=True, help="encoder checkpoint stem")
+    parser.add_argument("--release", type=Path, required=True)
+    parser.add_argument("--split", default="test", choices=["train", "val", "test"])
+    parser.add_argument("--features", type=Path, default=None, help="feature cache directory to reuse")
+    parser.add_argument("--max-recordings", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+
+
+def main(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    result = evaluate(args.checkpoint, args.release, args.split, args.features, args.max_recordings)
+    text = json.dumps(result, indent=2)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    keys = ["feature_mse"] + [f"{o}_{k}" for o in OBJECTS for k in
+                              ("group_dice", "group_dice_best_slot", "decoder_dice", "heldout_dice",
+                               "heldout_dice_floor", "rankme")]
+    print(json.dumps({k: result["metrics"].get(k) for k in keys}, indent=1))
+    return 0

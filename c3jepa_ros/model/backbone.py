@@ -1,0 +1,198 @@
+"""Frozen patch-feature backbones: DINOv3 from a local directory, or the built-in small CNN.
+
+Every backbone maps float images ``[B, 3, H, W]`` in [0, 1] to patch features
+``[B, P, d_p]`` (row-major over the ``grid`` ``(h, w)``), exposes ``grid``,
+``feature_dim`` and ``backbone_id`` and is frozen: no parameter requires grad and
+``train()`` keeps it in eval mode, so slot training can never move it.
+
+``load_backbone("dinov3", path=DIR)`` loads transformers' ``DINOv3ViTModel`` offline
+(``local_files_only``; nothing is downloaded) and drops the CLS and register tokens.
+``load_backbone("small", checkpoint=STEM)`` loads the built-in CNN (stride 8, so 96x96
+input gives a 12x12 grid) whose weights come from ``c3jepa train backbone``. Its
+features are standardised per channel with statistics measured on training frames, so
+the slot decoder's reconstruction target has unit scale.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from c3jepa_ros.model.checkpoint import CheckpointError, check_state_dict, load_checkpoint
+
+# The shipped small-backbone checkpoint (stem; .safetensors + .json beside it).
+DEFAULT_SMALL_CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "backbone"
+
+SMALL_DEFAULTS: dict = {"input_size": [96, 96], "feature_dim": 64, "widths": [32, 64, 96], "res_blocks": 2}
+
+
+class FrozenBackbone(nn.Module):
+    """Base class: frozen, eval-only, images in [0, 1] -> patch features."""
+
+    grid: tuple[int, int]
+    feature_dim: int
+    backbone_id: str
+
+    def freeze(self) -> "FrozenBackbone":
+        for p in self.parameters():
+            p.requires_grad_(False)
+        return super().train(False)
+
+    def train(self, mode: bool = True) -> "FrozenBackbone":  # noqa: ARG002 - frozen on purpose
+        return super().train(False)
+
+    @staticmethod
+    def check_images(images: torch.Tensor) -> None:
+        if images.dim() != 4 or images.shape[1] != 3:
+            raise ValueError(f"backbone expects float images [B, 3, H, W], got shape {tuple(images.shape)}")
+        if not images.is_floating_point():
+            raise ValueError(f"backbone expects float images in [0, 1], got dtype {images.dtype}")
+
+
+class ResBlock(nn.Module):
+    def __init__(self, ch: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.conv2 = nn.Conv2d(ch, ch, 3, padding=1)
+        self.norm = nn.GroupNorm(8, ch)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.conv2(F.gelu(self.norm(self.conv1(x))))
+
+
+class SmallConvNet(nn.Module):
+    """Stride-8 CNN trunk: 3 strided 3x3 convs, residual blocks at 1/8, 1x1 to d_p."""
+
+    def __init__(self, feature_dim: int = 64, widths: list[int] | tuple = (32, 64, 96), res_blocks: int = 2) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        ch_in = 3
+        for ch in widths:
+            layers += [nn.Conv2d(ch_in, ch, 3, stride=2, padding=1), nn.GroupNorm(8, ch), nn.GELU()]
+            ch_in = ch
+        layers += [ResBlock(ch_in) for _ in range(res_blocks)]
+        layers += [nn.Conv2d(ch_in, feature_dim, 1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.net(images * 2.0 - 1.0)  # [B, d_p, H/8, W/8]
+
+
+class SmallBackbone(FrozenBackbone):
+    """The built-in small backbone; see ``c3jepa_ros.train.backbone`` for how it is trained."""
+
+    stride = 8
+
+    def __init__(self, config: dict | None = None, backbone_id: str = "small-untrained") -> None:
+        super().__init__()
+        cfg = {**SMALL_DEFAULTS, **(config or {})}
+        self.config = cfg
+        self.input_size = (int(cfg["input_size"][0]), int(cfg["input_size"][1]))
+        if self.input_size[0] % self.stride or self.input_size[1] % self.stride:
+            raise ValueError(f"small backbone input_size {self.input_size} must be a multiple of {self.stride}")
+        self.trunk = SmallConvNet(cfg["feature_dim"], cfg["widths"], cfg["res_blocks"])
+        self.feature_dim = int(cfg["feature_dim"])
+        self.grid = (self.input_size[0] // self.stride, self.input_size[1] // self.stride)
+        # Per-channel standardisation measured on training frames (identity until set).
+        self.register_buffer("feat_mean", torch.zeros(self.feature_dim))
+        self.register_buffer("feat_std", torch.ones(self.feature_dim))
+        self.backbone_id = backbone_id
+
+    def resize(self, images: torch.Tensor) -> torch.Tensor:
+        if tuple(images.shape[-2:]) != self.input_size:
+            images = F.interpolate(images, size=self.input_size, mode="bilinear", align_corners=False)
+        return images
+
+    def feature_map(self, images: torch.Tensor) -> torch.Tensor:
+        """Unstandardised feature map ``[B, d_p, h, w]`` (used by pretraining)."""
+        return self.trunk(self.resize(images))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        self.check_images(images)
+        fmap = self.feature_map(images)  # [B, d_p, h, w]
+        feats = fmap.flatten(2).transpose(1, 2)  # [B, P, d_p]
+        return (feats - self.feat_mean) / self.feat_std  # [B, P, d_p]
+
+
+class DinoV3Backbone(FrozenBackbone):
+    """transformers' DINOv3ViTModel from a local directory, patch tokens only."""
+
+    IMAGENET_MEAN = (0.485, 0.456, 0.406)
+    IMAGENET_STD = (0.229, 0.224, 0.225)
+
+    def __init__(self, path: str | Path, image_size: int | None = None) -> None:
+        super().__init__()
+        from transformers import DINOv3ViTModel  # imported here: slow, and only this path needs it
+
+        path = Path(path)
+        if not (path / "config.json").is_file():
+            raise FileNotFoundError(f"DINOv3 directory {path} has no config.json (weights are never downloaded)")
+        self.model = DINOv3ViTModel.from_pretrained(str(path), local_files_only=True)
+        cfg = self.model.config
+        self.patch = int(cfg.patch_size)
+        size = int(image_size or cfg.image_size)
+        if size % self.patch:
+            raise ValueError(f"DINOv3 image_size {size} is not a multiple of patch size {self.patch}")
+        self.input_size = (size, size)
+        self.grid = (size // self.patch, size // self.patch)
+        self.feature_dim = int(cfg.hidden_size)
+        self.skip = 1 + int(getattr(cfg, "num_register_tokens", 0))  # CLS + registers come first
+        self.register_buffer("mean", torch.tensor(self.IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(self.IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+        self.backbone_id = "dinov3-" + _dir_digest(path)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        self.check_images(images)
+        if tuple(images.shape[-2:]) != self.input_size:
+            images = F.interpolate(images, size=self.input_size, mode="bilinear", align_corners=False)
+        x = (images - self.mean) / self.std
+        hidden = self.model(pixel_values=x).last_hidden_state  # [B, skip + P, d_p]
+        feats = hidden[:, self.skip:]  # [B, P, d_p]
+        if feats.shape[1] != self.grid[0] * self.grid[1]:
+            raise RuntimeError(f"DINOv3 returned {feats.shape[1]} patch tokens, expected {self.grid}")
+        return feats
+
+
+def _dir_digest(path: Path) -> str:
+    """First 16 hex of sha256 over config.json and the weight files of a model directory."""
+    h = hashlib.sha256()
+    for f in sorted(path.iterdir()):
+        if f.name == "config.json" or f.suffix in (".safetensors", ".bin"):
+            h.update(f.name.encode())
+            with f.open("rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 22), b""):
+                    h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def load_small_backbone(checkpoint: str | Path | None = DEFAULT_SMALL_CHECKPOINT) -> SmallBackbone:
+    """Load the small backbone from a checkpoint stem; ``None`` or ``"random"`` gives random weights (tests only)."""
+    if checkpoint is None or str(checkpoint) == "random":
+        return SmallBackbone(backbone_id="small-random").freeze()
+    state, meta = load_checkpoint(checkpoint, expected_config_keys=["input_size", "feature_dim"])
+    model = SmallBackbone(meta["config"], backbone_id="small-" + meta["model_id"])
+    check_state_dict(model, state)
+    model.load_state_dict(state)
+    return model.freeze()
+
+
+def load_backbone(kind: str, **kw) -> FrozenBackbone:
+    """Build a frozen backbone by kind: ``small`` (kw ``checkpoint``) or ``dinov3`` (kw ``path``, ``image_size``)."""
+    if kind == "small":
+        unknown = set(kw) - {"checkpoint"}
+        if unknown:
+            raise ValueError(f"backbone kind 'small' takes only 'checkpoint', got {sorted(unknown)}")
+        return load_small_backbone(kw.get("checkpoint", DEFAULT_SMALL_CHECKPOINT))
+    if kind == "dinov3":
+        if "path" not in kw or kw["path"] is None:
+            raise ValueError("backbone kind 'dinov3' needs path=<local model directory>")
+        return DinoV3Backbone(kw["path"], kw.get("image_size")).freeze()
+    raise ValueError(f"unknown backbone kind {kind!r} (expected 'small' or 'dinov3')")
+
+
+__all__ = ["load_backbone", "load_small_backbone", "SmallBackbone", "DinoV3Backbone", "FrozenBackbone",
+           "CheckpointError", "DEFAULT_SMALL_CHECKPOINT"]

@@ -1,0 +1,13 @@
+# Built-in small backbone: masked denoising autoencoder on sim frames (train split).
+# c3jepa train backbone --config params/backbone.yaml
+release: /work/data/release-dev
+out: c3jepa_ros/checkpoints/backbone
+model: {input_size: [96, 96], feature_dim: 64, widths: [32, 64, 96], res_blocks: 2}
+steps: 500
+batch: 32
+lr: 2.0e-3
+mask_ratio: 0.4
+max_recordings: 24
+frames_per_recording: 160
+threads: 1
+time_budget_s: 540
