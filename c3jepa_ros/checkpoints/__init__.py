@@ -1,5 +1,5 @@
 """Shipped checkpoints (safetensors + JSON config). Each is reproduced by the command in
-docs/RESULTS.md; ``default_stem(name)`` is what the nodes load when no path is given."""
+docs/RESULTS.md (per stage: docs/ENCODER.md, docs/PREDICTOR.md); ``default_stem(name)`` is what the nodes load when no path is given."""
 
 from __future__ import annotations
 
