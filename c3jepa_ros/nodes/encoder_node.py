@@ -183,19 +183,6 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
 
 
 def main(args: argparse.Namespace) -> int:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from c3jepa_ros.nodes.spin import spin_node
 
-    from c3jepa_ros.nodes.spin import ros_args_with_params
-
-    rclpy.init(args=ros_args_with_params(args, "encoder_node.yaml"))
-    node = _make_node({"checkpoint": args.checkpoint})
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return spin_node(args, _make_node, "encoder_node.yaml")

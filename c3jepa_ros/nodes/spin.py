@@ -32,3 +32,21 @@ def ros_args_with_params(args: argparse.Namespace, default_file: str) -> list[st
     if ros_args:
         return ["c3jepa", ros_args[0], *extra, *ros_args[1:]]
     return ["c3jepa", "--ros-args", *extra]
+
+
+def spin_node(args: argparse.Namespace, make_node, default_file: str) -> int:
+    """rclpy.init with the node's parameter files, build it, spin until Ctrl-C, clean up."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=ros_args_with_params(args, default_file))
+    node = make_node({"checkpoint": args.checkpoint})
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
