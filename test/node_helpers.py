@@ -164,3 +164,16 @@ class Graph:
         self.probe.destroy_node()
         rclpy.shutdown(context=self.context)
         self._thread.join(timeout=5.0)
+
+
+def interrupt(proc: "subprocess.Popen", timeout: float = 10.0) -> int:
+    """Ctrl-C a node process and return its exit code (killed if it does not stop in time)."""
+    import signal
+    import subprocess
+
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from node_helpers import CAMERAS, NS, Graph, diag_statuses, diag_values, image_msg, make_encoder_checkpoint
+from node_helpers import CAMERAS, NS, Graph, diag_statuses, diag_values, image_msg, interrupt, make_encoder_checkpoint
 
 pytestmark = pytest.mark.ros
 DOMAIN_ID = 165
@@ -189,10 +189,5 @@ def test_cli_process_publishes_states(ros_env, encoder_ckpt, tmp_path):
         assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
     finally:
         graph.close()
-        proc.send_signal(signal.SIGINT)
-        try:
-            rc = proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rc = proc.wait()
+        rc = interrupt(proc)
     assert rc == 0, log_path.read_text()

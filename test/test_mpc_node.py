@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from node_helpers import (NS, Graph, diag_statuses, diag_values, make_predictor_checkpoint, state_msg)
+from node_helpers import (NS, Graph, diag_statuses, diag_values, interrupt, make_predictor_checkpoint, state_msg)
 
 pytestmark = pytest.mark.ros
 DOMAIN_ID = 171
@@ -315,11 +315,6 @@ def test_cli_process_plans_and_shuts_down_cleanly(ros_env, predictor_stem, tmp_p
         assert diag_values(status)["encoder_model_id"] == ENCODER_ID
     finally:
         graph.close()
-        proc.send_signal(signal.SIGINT)
-        try:
-            rc = proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            rc = proc.wait()
+        rc = interrupt(proc)
         log.close()
     assert rc == 0, (tmp_path / "mpc_node.log").read_text()
