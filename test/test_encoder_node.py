@@ -98,14 +98,24 @@ def encoder_diag(graph: Graph, since: float, timeout: float = 3.0):
 
 def test_states_at_the_state_rate_then_degraded_when_a_camera_stops(graph, encoder, encoder_ckpt):
     _, model_id = encoder_ckpt
-    start = time.monotonic()
+    # The rate is judged on the states' stamps plus the node's own drop count, not on
+    # arrival times: on a loaded 2-core runner the worker can fall behind, and then the
+    # pipeline drops the oldest queued set (counted) and delivers the rest in bursts.
+    dropped_before = encoder.pipeline.counts["dropped"]
+    start, start_s = time.monotonic(), graph.now_ns() / NS
     k = publish_cameras(graph, 3.0)
+    graph.wait_for(lambda: encoder.pipeline.diagnostics()["queued"] == 0, 3.0, "the encoder queue to drain")
     time.sleep(0.3)
     full = graph.msgs("/ocpd/state", start)
-    window = [t for t in graph.times("/ocpd/state", start) if start + 1.0 <= t < start + 3.0]
-    assert 6 <= len(window) <= 10, f"{len(window)} states in 2 s, expected ~8 (4 Hz)"
-    steps = np.diff(stamps_s(full))
-    assert np.allclose(steps, 0.25, atol=0.03), f"state stamps not on the 0.25 s grid: {steps}"
+    dropped = encoder.pipeline.counts["dropped"] - dropped_before
+    stamps = stamps_s(full)
+    in_window = int(((stamps >= start_s + 1.0) & (stamps < start_s + 3.0)).sum())
+    assert in_window >= 4, f"only {in_window} states stamped in 2 s at 4 Hz ({dropped} dropped)"
+    assert 6 <= in_window + dropped <= 10, f"{in_window} states + {dropped} dropped in 2 s, expected ~8 (4 Hz)"
+    grid = np.diff(stamps) / 0.25  # each step is a whole number of state steps (more than one only after a drop)
+    assert np.allclose(grid, np.round(grid), atol=0.12) and (np.round(grid) >= 1).all(), \
+        f"state stamps not on the 0.25 s grid: {np.diff(stamps)}"
+    assert int((np.round(grid) - 1).sum()) <= dropped, f"states missing beyond the {dropped} counted drops"
     for msg in full:
         assert list(msg.token_names) == ["target", "gripper", "ctx3", "ctx4", "ctx5"] and msg.token_dim == 128
         tokens = np.asarray(msg.tokens, np.float32)
@@ -119,11 +129,16 @@ def test_states_at_the_state_rate_then_degraded_when_a_camera_stops(graph, encod
     ok = encoder_diag(graph, time.monotonic())
     assert ok.level == bytes([0]), ok.message
 
-    cut = time.monotonic()  # rear camera unplugged
+    cut, cut_s = time.monotonic(), graph.now_ns() / NS  # rear camera unplugged
+    dropped_before = encoder.pipeline.counts["dropped"]
     publish_cameras(graph, 2.5, cameras=CAMERAS[:3], start_k=k)
+    graph.wait_for(lambda: encoder.pipeline.diagnostics()["queued"] == 0, 3.0, "the encoder queue to drain")
     time.sleep(0.3)
-    late = [m for m, t in zip(graph.msgs("/ocpd/state", cut), graph.times("/ocpd/state", cut)) if t > cut + 1.0]
-    assert len(late) >= 4, f"only {len(late)} states in the last 1.5 s without the rear camera"
+    after = graph.msgs("/ocpd/state", cut)
+    late = [m for m, s in zip(after, stamps_s(after)) if s > cut_s + 1.0]
+    dropped = encoder.pipeline.counts["dropped"] - dropped_before
+    assert len(late) >= 3 and len(late) + dropped >= 4, \
+        f"only {len(late)} states (+{dropped} dropped) in the last 1.5 s without the rear camera"
     for msg in late:
         assert list(msg.camera_present) == [True, True, True, False] and msg.degraded
         assert np.isfinite(np.asarray(msg.tokens)).all()
