@@ -23,6 +23,8 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("sim", "preview"): ("c3jepa_ros.sim.preview", "contact sheet PNG of a recording"),
     ("sim", "live"): ("c3jepa_ros.nodes.sim_node", "run the simulator live on the ROS graph"),
     ("sim", "anchors"): ("c3jepa_ros.sim.anchors", "propose weak anchor masks by clustering patch features"),
+    ("cache", "features"): ("c3jepa_ros.data.cache", "cache frozen backbone features of a release"),
+    ("cache", "tokens"): ("c3jepa_ros.data.cache", "cache an encoder's OCPD tokens of a release"),
     ("train", "backbone"): ("c3jepa_ros.train.backbone", "pretrain the built-in small backbone"),
     ("train", "encoder"): ("c3jepa_ros.train.encoder", "train the OCPD slot encoder"),
     ("train", "predictor"): ("c3jepa_ros.train.predictor", "train the control-conditioned predictor"),

@@ -177,6 +177,14 @@ def test_cache_tokens_from_feature_cache(data, tmp_path):
     assert z["tokens"].shape == (16, 5, 32) and z["tokens"].dtype == np.float32 and z["stamps"].shape == (16,)
     assert str(z["encoder_model_id"]) == json.loads((out / "READY").read_text())["encoder_model_id"]
 
+    # The same through the command line operators use; it must give the same tokens.
+    from c3jepa_ros.cli import main as cli_main
+
+    out_cli = tmp_path / "tokens_cli"
+    assert cli_main(["cache", "tokens", "--release", str(data / "release"), "--out", str(out_cli),
+                     "--encoder", str(tmp_path / "run" / "encoder"), "--features", str(data / "feats")]) == 0
+    np.testing.assert_allclose(np.load(out_cli / "d.npz")["tokens"], z["tokens"], rtol=1e-5, atol=1e-6)
+
 
 def test_ddp_two_cpu_processes_gloo(data, tmp_path):
     cfg = write_config(tmp_path / "c.yaml", data / "feats", tmp_path / "run", steps=3, log_every=1)

@@ -1,0 +1,55 @@
+"""``c3jepa cache features|tokens``: build the on-disk caches that training reads.
+
+    c3jepa cache features --release DIR --out DIR [--backbone small|dinov3 ...]
+    c3jepa cache tokens   --release DIR --out DIR --encoder STEM [--features DIR]
+
+``features`` runs the frozen backbone over every state of a release (fp16 patch features,
+privileged labels, train-split weak anchors; see ``c3jepa_ros.data.features``); ``tokens``
+runs a trained encoder over it (OCPD tokens [T, 5, 128] per recording, for the predictor),
+reusing the feature cache when it was made by the encoder's own backbone.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--release", type=Path, required=True, help="release directory (with manifest.json)")
+    parser.add_argument("--out", type=Path, required=True, help="cache directory to write")
+    parser.add_argument("--backbone", default="small", choices=["small", "dinov3"], help="features: backbone kind")
+    parser.add_argument("--checkpoint", default=None, help="features: small backbone stem (default: shipped)")
+    parser.add_argument("--dinov3-path", default=None, help="features: local DINOv3 model directory")
+    parser.add_argument("--splits", nargs="+", default=["train", "val", "test"], help="features: splits to cache")
+    parser.add_argument("--encoder", default=None, help="tokens: encoder checkpoint stem (default: shipped)")
+    parser.add_argument("--features", type=Path, default=None, help="tokens: feature cache to reuse")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from c3jepa_ros.data.features import cache_release_features, cache_tokens
+
+    if args.threads < 1:
+        raise SystemExit("--threads must be at least 1")
+    torch.set_num_threads(args.threads)
+    if args.subcommand == "tokens":
+        from c3jepa_ros.checkpoints import default_stem
+
+        done = cache_tokens(args.encoder or default_stem("encoder"), args.release, args.out,
+                            feature_dir=args.features)
+        print(f"{len(done)} recordings encoded into {args.out}")
+        return 0
+    from c3jepa_ros.model.backbone import DEFAULT_SMALL_CHECKPOINT, load_backbone
+
+    if args.backbone == "small":
+        backbone = load_backbone("small", checkpoint=args.checkpoint or str(DEFAULT_SMALL_CHECKPOINT))
+    else:
+        if not args.dinov3_path:
+            raise SystemExit("--backbone dinov3 needs --dinov3-path (a local model directory)")
+        backbone = load_backbone("dinov3", path=args.dinov3_path)
+    metas = cache_release_features(args.release, backbone, args.out, tuple(args.splits))
+    print(f"{len(metas)} recordings cached in {args.out}")
+    return 0
