@@ -1,0 +1,174 @@
+"""``c3jepa eval probe``: do the tokens carry the control-driven change a predictor must learn?
+
+A diagnostic below the predictor: before blaming (or crediting) the predictor, ask whether
+the encoder's OCPD tokens hold the quantity at all. Two recording-disjoint probes over a
+token cache joined with its release (fit on train, regularisation chosen on val, scored on
+test):
+
+1. **Change probe** (ridge): predict the change over ``horizon`` states,
+   ``y = s_{t+F} - s_t``, from (a) the anchor state and its recent change
+   ``[z_t, z_t - z_{t-H+1}]``, (b) the same plus the future commands ``u_t..u_{t+F-1}``,
+   (c) the commands alone. Done twice: for the tokens (``s = z``) and for the privileged
+   target-gripper relative position (``s = r``). If commands raise R^2 for ``r`` but not
+   for ``z``, the simulator's motion is control driven and the tokens do not carry it, so
+   no predictor trained on these tokens can use the control.
+2. **Readout probe**: the relative position itself from the state's tokens, by ridge and
+   by a small MLP (the paper's point that the geometry may be present but not linearly
+   recoverable), against the constant train-mean prediction; RMSE in metres.
+
+Controls at index j act from state j to j+1 (``TokenRecording.controls``), so the future
+commands of an anchor t are ``controls[t : t+F]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from c3jepa_ros.data.token_windows import TokenRecording, load_token_recordings
+
+ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+
+
+def change_samples(recs: list[TokenRecording], horizon: int, history: int, stride: int) -> dict[str, np.ndarray]:
+    """Anchors t in [history-1, T-horizon) every ``stride`` states -> probe inputs and targets."""
+    cols: dict[str, list] = {k: [] for k in ("state", "velocity", "controls", "dz", "dr", "r", "group")}
+    for rec in recs:
+        z = rec.tokens.reshape(rec.num_states, -1)  # [T, 5*D]
+        for t in range(history - 1, rec.num_states - horizon, stride):
+            cols["state"].append(z[t])
+            cols["velocity"].append(z[t] - z[t - history + 1])
+            cols["controls"].append(rec.controls[t:t + horizon].ravel())  # [F*18]
+            cols["dz"].append(z[t + horizon] - z[t])
+            if rec.rel_pos is not None:
+                cols["dr"].append(rec.rel_pos[t + horizon] - rec.rel_pos[t])
+                cols["r"].append(rec.rel_pos[t])
+            else:
+                cols["dr"].append(np.full(3, np.nan))
+                cols["r"].append(np.full(3, np.nan))
+            cols["group"].append(rec.id)
+    if not cols["state"]:
+        raise ValueError(f"no probe windows: recordings shorter than history {history} + horizon {horizon}")
+    return {k: np.asarray(v, np.float64 if k != "group" else str) for k, v in cols.items()}
+
+
+def _standardise(train: np.ndarray, *others: np.ndarray) -> list[np.ndarray]:
+    mean, std = train.mean(0), train.std(0) + 1e-6
+    return [(a - mean) / std for a in (train, *others)]
+
+
+def r2_score(pred: np.ndarray, true: np.ndarray) -> float:
+    """Pooled R^2 over all output dimensions (1 - SSE / SST around the true mean)."""
+    return float(1.0 - ((pred - true) ** 2).sum() / max(((true - true.mean(0)) ** 2).sum(), 1e-12))
+
+
+def ridge_fit_predict(X: np.ndarray, Y: np.ndarray, alpha: float, *others: np.ndarray) -> list[np.ndarray]:
+    """Ridge on standardised inputs, centred outputs; returns predictions for ``others``."""
+    Xs, *Os = _standardise(X, *others)
+    my = Y.mean(0)
+    coef = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(Xs.shape[1]), Xs.T @ (Y - my))  # [F, Y]
+    return [o @ coef + my for o in Os]
+
+
+def ridge_probe(train: tuple, val: tuple, test: tuple, alphas=ALPHAS) -> dict:
+    """(X, Y) per split -> alpha chosen on val R^2, test R^2 and RMSE."""
+    (Xtr, Ytr), (Xva, Yva), (Xte, Yte) = train, val, test
+    scores = {a: r2_score(ridge_fit_predict(Xtr, Ytr, a, Xva)[0], Yva) for a in alphas}
+    alpha = max(scores, key=scores.get)
+    pred = ridge_fit_predict(Xtr, Ytr, alpha, Xte)[0]
+    return {"alpha": alpha, "val_r2": scores[alpha], "test_r2": r2_score(pred, Yte),
+            "test_rmse": float(np.sqrt(((pred - Yte) ** 2).sum(1).mean()))}
+
+
+def mlp_readout(train: tuple, val: tuple, test: tuple, epochs: int = 20, seed: int = 0) -> dict:
+    """Two-layer GELU MLP (256 wide, dropout 0.2), best val epoch; test RMSE (same units as Y)."""
+    import torch
+
+    (Xtr, Ytr), (Xva, Yva), (Xte, Yte) = train, val, test
+    Xtr, Xva, Xte = (torch.tensor(a, dtype=torch.float32) for a in _standardise(Xtr, Xva, Xte))
+    Ytr, Yva, Yte = (torch.tensor(a, dtype=torch.float32) for a in (Ytr, Yva, Yte))
+    torch.manual_seed(seed)
+    net = torch.nn.Sequential(torch.nn.Dropout(0.2), torch.nn.Linear(Xtr.shape[1], 256), torch.nn.GELU(),
+                              torch.nn.Dropout(0.2), torch.nn.Linear(256, 256), torch.nn.GELU(),
+                              torch.nn.Linear(256, Ytr.shape[1]))
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, weight_decay=1e-2)
+    best, best_state, best_epoch = float("inf"), None, 0
+    for epoch in range(epochs):
+        net.train()
+        for idx in torch.randperm(len(Xtr)).split(256):
+            loss = ((net(Xtr[idx]) - Ytr[idx]) ** 2).sum(1).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        net.eval()
+        with torch.no_grad():
+            val_rmse = float(((net(Xva) - Yva) ** 2).sum(1).mean().sqrt())
+        if val_rmse < best:
+            best, best_epoch = val_rmse, epoch
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+    net.load_state_dict(best_state)
+    with torch.no_grad():
+        pred = net(Xte)
+    return {"best_epoch": best_epoch, "val_rmse": best, "test_rmse": float(((pred - Yte) ** 2).sum(1).mean().sqrt()),
+            "test_r2": r2_score(pred.numpy(), Yte.numpy())}
+
+
+def run_probe(recs: list[TokenRecording], horizon: int = 12, history: int = 4, stride: int = 2,
+              mlp_epochs: int = 20) -> dict:
+    splits = {s: change_samples([r for r in recs if r.split == s], horizon, history, stride)
+              for s in ("train", "val", "test")}
+    has_pose = all(np.isfinite(d["dr"]).all() for d in splits.values())
+    inputs = {"state+velocity": ("state", "velocity"), "state+velocity+controls": ("state", "velocity", "controls"),
+              "controls": ("controls",)}
+    res: dict = {"horizon_states": horizon, "history": history, "stride": stride,
+                 "samples": {s: int(len(d["state"])) for s, d in splits.items()},
+                 "recordings": {s: int(len(set(d["group"]))) for s, d in splits.items()}, "change": {}}
+    for target in ("dz", "dr") if has_pose else ("dz",):
+        row = {}
+        for name, keys in inputs.items():
+            parts = [(np.concatenate([d[k] for k in keys], 1), d[target]) for d in splits.values()]
+            row[name] = ridge_probe(*parts)
+        row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
+        res["change"]["tokens" if target == "dz" else "relative_position"] = row
+    if has_pose:
+        parts = [(d["state"], d["r"]) for d in splits.values()]
+        const = float(np.sqrt(((splits["test"]["r"] - splits["train"]["r"].mean(0)) ** 2).sum(1).mean()))
+        res["readout_m"] = {"constant_test_rmse": const, "ridge": ridge_probe(*parts),
+                            "mlp": mlp_readout(*parts, epochs=mlp_epochs)}
+    return res
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tokens", required=True, help="token cache directory (c3jepa cache tokens)")
+    parser.add_argument("--release", required=True, help="release directory with manifest.json")
+    parser.add_argument("--horizon", type=int, default=12, help="states ahead (12 = 3 s at 4 Hz)")
+    parser.add_argument("--history", type=int, default=4, help="states in the recent-change input")
+    parser.add_argument("--stride", type=int, default=2, help="states between anchors")
+    parser.add_argument("--mlp-epochs", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--json", required=True, help="output JSON path")
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    recs = load_token_recordings(args.tokens, args.release)
+    res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs)
+    res.update(tokens=str(args.tokens), release=str(args.release),
+               encoder_model_id=sorted({r.encoder_model_id for r in recs}))
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
+    for name, row in res["change"].items():
+        print(f"{name} change over {args.horizon} states, test R^2: "
+              + ", ".join(f"{k} {v['test_r2']:.3f}" for k, v in row.items() if isinstance(v, dict))
+              + f"; control gain {row['control_gain_r2']:+.3f}")
+    if "readout_m" in res:
+        ro = res["readout_m"]
+        print(f"relative-position readout, test RMSE (m): constant {ro['constant_test_rmse']:.3f}, "
+              f"ridge {ro['ridge']['test_rmse']:.3f}, MLP {ro['mlp']['test_rmse']:.3f}")
+    print(f"wrote {args.json}")
+    return 0
