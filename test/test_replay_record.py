@@ -100,6 +100,7 @@ def rate1_run(ros_env, tmp_path_factory):
 def test_replay_then_record_holds_the_same_messages(rate1_run):
     source, got, summary, _ = rate1_run
     assert summary["no_subscriber"] == [] and summary["messages"] == sum(len(v) for v in source.values())
+    assert summary["unacked_topics"] == []  # every reliable subscriber acknowledged before teardown
     assert {t: len(got.get(t, [])) for t in source} == {t: len(m) for t, m in source.items()}
     for topic, msgs in source.items():
         assert [d for _, d in got[topic]] == [d for _, d in msgs], topic  # same bytes, same order

@@ -26,6 +26,7 @@ from c3jepa_ros.nodes.qos import merge_offered, message_class, reliable_qos, to_
 
 CLOCK_TOPIC = "/clock"
 SETTLE_S = 0.3  # after subscribers matched: time for the reverse match (see replay_bag)
+ACK_TIMEOUT_S = 2.0  # at the end: longest wait for reliable subscribers to acknowledge
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,6 +70,19 @@ def _wait_for_subscribers(publishers: dict[str, Any], timeout: float, stop_event
             return lonely
         if not _sleep_until(time.monotonic() + 0.02, stop_event):
             return lonely
+
+
+def _wait_for_acks(publishers: dict[str, Any], timeout_s: float) -> list[str]:
+    """Topics whose subscribers did not acknowledge every message within ``timeout_s`` in all."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    unacked = []
+    for topic, pub in publishers.items():
+        left = max(0.0, deadline - time.monotonic())
+        if pub.get_subscription_count() and not pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))):
+            unacked.append(topic)
+    return unacked
 
 
 def replay_bag(path: Path | str, rate: float = 1.0, loop: bool = False, node: Any = None,
@@ -174,6 +188,9 @@ def replay_bag(path: Path | str, rate: float = 1.0, loop: bool = False, node: An
         summary["wall_s"] = 0.0 if wall_start is None else time.monotonic() - wall_start
         summary["bag_duration_s"] = (bag.end_ns - bag.start_ns) / 1e9
         bag.close()
+        # A reliable writer destroyed (or a process exiting) right after its last publish
+        # can drop what the readers have not acknowledged yet: wait for the acks, bounded.
+        summary["unacked_topics"] = _wait_for_acks(publishers, ACK_TIMEOUT_S) if node.context.ok() else []
         for pub in list(publishers.values()) + ([clock_pub] if clock_pub is not None else []):
             node.destroy_publisher(pub)
         if own_node:
@@ -194,6 +211,8 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines += [f"  {t:<{width}}  {n}" for t, n in summary["topics"].items()]
     if summary.get("no_subscriber"):
         lines.append(f"  no subscriber when playback started: {summary['no_subscriber']}")
+    if summary.get("unacked_topics"):
+        lines.append(f"  not acknowledged by every subscriber within {ACK_TIMEOUT_S} s: {summary['unacked_topics']}")
     return "\n".join(lines)
 
 
