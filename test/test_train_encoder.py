@@ -199,3 +199,24 @@ def test_ddp_two_cpu_processes_gloo(data, tmp_path):
     assert [int(r["step"]) for r in rows] == [1, 2, 3]
     assert load_encoder(tmp_path / "run" / "encoder").model_id
     print(f"ddp test took {time.time() - t0:.1f} s")
+
+
+def test_stage_representations_match_the_state_and_the_label_masks(data, tmp_path):
+    from c3jepa_ros.data.token_windows import TokenRecording
+    from c3jepa_ros.eval.probe import stage_representations
+
+    cfg = write_config(tmp_path / "c.yaml", data / "feats", tmp_path / "run", steps=1)
+    run_train(cfg)
+    stem = tmp_path / "run" / "encoder"
+    rec = TokenRecording("d", np.zeros((16, 5, 128), np.float32), np.zeros((16, 18), np.float32), "test")
+    reps = stage_representations(stem, data / "feats", rec, stride=3)
+    assert reps["per_view_tokens"].shape == (6, 4 * 2 * 32) and reps["fused"].shape == (6, 2 * 32)
+    assert reps["slot_mask_moments"].shape == reps["true_mask_moments"].shape == (6, 4 * 2 * 3)
+    # the fused part is the published state's target and gripper tokens
+    state = load_encoder(stem).encode_feature_sequence(
+        torch.from_numpy(np.load(data / "feats" / "d.npz")["feats"]).float(), np.load(data / "feats" / "d.npz")["present"])
+    np.testing.assert_allclose(reps["fused"], state[::3, :2].reshape(6, -1).numpy(), rtol=1e-5, atol=1e-6)
+    # label-mask moments: the target's mass in view 0 is its patch fraction
+    frac = np.load(data / "feats" / "d.npz")["priv_frac"].astype(np.float32)  # [T, V, P, 4]
+    np.testing.assert_allclose(reps["true_mask_moments"].reshape(6, 4, 2, 3)[:, 0, 0, 0], frac[::3, 0, :, 1].mean(-1),
+                               rtol=1e-4)

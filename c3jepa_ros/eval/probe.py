@@ -141,6 +141,74 @@ def run_probe(recs: list[TokenRecording], horizon: int = 12, history: int = 4, s
     return res
 
 
+def stage_representations(encoder_stem: str | Path, feature_dir: str | Path, rec: TokenRecording,
+                          stride: int) -> dict[str, np.ndarray]:
+    """Every ``stride``-th state of one recording, at each stage of the encoder -> flat arrays.
+
+    ``per_view_tokens`` [N, V*2*D] bound-object tokens before fusion; ``fused`` [N, 2*D];
+    ``slot_mask_moments`` [N, V*2*3] (mass, centroid row, centroid column of the bound
+    slots' attention masks); ``true_mask_moments`` the same from the privileged label masks
+    (what a perfect 2-D segmentation would offer a readout).
+    """
+    import torch
+
+    from c3jepa_ros.data.features import load_cache
+    from c3jepa_ros.model.encoder import load_encoder
+
+    enc = encoder_stem if not isinstance(encoder_stem, (str, Path)) else load_encoder(encoder_stem)
+    data = load_cache(Path(feature_dir) / f"{rec.id}.npz", enc.backbone_id)
+    feats, present = torch.from_numpy(data["feats"]).float(), np.asarray(data["present"], bool)
+    h, w = enc.model.grid
+    rows, cols = np.meshgrid(np.arange(h) / max(h - 1, 1), np.arange(w) / max(w - 1, 1), indexing="ij")
+    rows, cols = rows.ravel(), cols.ravel()  # [P]
+
+    def moments(m: np.ndarray) -> np.ndarray:  # masks [V, 2, P] -> [V, 2, 3]
+        mass = m.sum(-1)
+        safe = np.maximum(mass, 1e-6)
+        return np.stack([mass / m.shape[-1], (m * rows).sum(-1) / safe, (m * cols).sum(-1) / safe], -1)
+
+    state, out = enc.init_state(), {k: [] for k in ("per_view_tokens", "fused", "slot_mask_moments",
+                                                    "true_mask_moments")}
+    for t in range(feats.shape[0]):
+        z, _, masks, state = enc.step_features(feats[t], present[t], state)
+        if t % stride:
+            continue
+        attn = masks.reshape(masks.shape[0], masks.shape[1], -1).numpy()  # [V, K, P]
+        obj_attn = np.take_along_axis(attn, state.obj_index.numpy()[..., None], axis=1)  # [V, 2, P]
+        true = np.moveaxis(np.asarray(data["priv_frac"][t], np.float32)[..., 1:3], -1, 1)  # [V, 2, P]
+        out["per_view_tokens"].append(state.obj_tokens.numpy().ravel())
+        out["fused"].append(z[:2].numpy().ravel())
+        out["slot_mask_moments"].append(moments(obj_attn).ravel())
+        out["true_mask_moments"].append(moments(true).ravel())
+    return {k: np.asarray(v, np.float64) for k, v in out.items()}
+
+
+def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[TokenRecording],
+                stride: int = 2) -> dict:
+    """Ridge readout of the relative position from each encoder stage (see ``stage_representations``)."""
+    from c3jepa_ros.model.encoder import load_encoder
+
+    enc = load_encoder(encoder_stem)
+    splits: dict[str, dict[str, list]] = {}
+    for rec in recs:
+        if rec.rel_pos is None:
+            raise ValueError(f"recording {rec.id} has no relative position; the stage probe needs it")
+        reps = stage_representations(enc, feature_dir, rec, stride)
+        d = splits.setdefault(rec.split, {})
+        for key, arr in reps.items():
+            d.setdefault(key, []).append(arr)
+        d.setdefault("r", []).append(rec.rel_pos[::stride][: len(reps["fused"])])
+    data = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in splits.items()}
+    ok = {s: np.isfinite(d["r"]).all(1) for s, d in data.items()}
+    parts = lambda key: [(data[s][key][ok[s]], data[s]["r"][ok[s]]) for s in ("train", "val", "test")]  # noqa: E731
+    const = float(np.sqrt(((data["test"]["r"][ok["test"]] - data["train"]["r"][ok["train"]].mean(0)) ** 2)
+                          .sum(1).mean()))
+    res = {"encoder_model_id": enc.model_id, "constant_test_rmse_m": const}
+    for key in ("true_mask_moments", "slot_mask_moments", "per_view_tokens", "fused"):
+        res[key] = ridge_probe(*parts(key))
+    return res
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tokens", required=True, help="token cache directory (c3jepa cache tokens)")
     parser.add_argument("--release", required=True, help="release directory with manifest.json")
@@ -149,6 +217,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stride", type=int, default=2, help="states between anchors")
     parser.add_argument("--mlp-epochs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--stages", action="store_true",
+                        help="also read the relative position out of each encoder stage (needs --features)")
+    parser.add_argument("--encoder", default="", help="--stages: encoder stem (default: shipped)")
+    parser.add_argument("--features", default="", help="--stages: feature cache of the encoder's backbone")
     parser.add_argument("--json", required=True, help="output JSON path")
 
 
@@ -160,6 +232,12 @@ def main(args: argparse.Namespace) -> int:
     res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs)
     res.update(tokens=str(args.tokens), release=str(args.release),
                encoder_model_id=sorted({r.encoder_model_id for r in recs}))
+    if args.stages:
+        from c3jepa_ros.checkpoints import default_stem
+
+        if not args.features:
+            raise SystemExit("--stages needs --features (the feature cache of the encoder's backbone)")
+        res["stages"] = stage_probe(args.encoder or default_stem("encoder"), args.features, recs, args.stride)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
     for name, row in res["change"].items():
@@ -170,5 +248,10 @@ def main(args: argparse.Namespace) -> int:
         ro = res["readout_m"]
         print(f"relative-position readout, test RMSE (m): constant {ro['constant_test_rmse']:.3f}, "
               f"ridge {ro['ridge']['test_rmse']:.3f}, MLP {ro['mlp']['test_rmse']:.3f}")
+    if "stages" in res:
+        st = res["stages"]
+        print("relative-position readout by encoder stage, test RMSE (m): "
+              + ", ".join(f"{k} {v['test_rmse']:.3f}" for k, v in st.items() if isinstance(v, dict))
+              + f" (constant {st['constant_test_rmse_m']:.3f})")
     print(f"wrote {args.json}")
     return 0

@@ -147,6 +147,9 @@ class EncoderState:
     steps: int = 0
     ref_view: str | None = None
     present: list[bool] = field(default_factory=list)
+    # The last step's per-view bound objects, for diagnostics (eval probe, overlays).
+    obj_index: torch.Tensor | None = None  # long [V, 2] slot of target / gripper per view
+    obj_tokens: torch.Tensor | None = None  # [V, 2, D] their tokens before fusion
 
 
 class OcpdEncoder:
@@ -207,7 +210,7 @@ class OcpdEncoder:
         vis = (vis_logits.sigmoid() * present_t.unsqueeze(-1)).T  # [2, V]
         masks = (attn * present_t.view(v, 1, 1)).view(v, m.num_slots, *m.grid)  # [V, K, h, w]
         new_state = EncoderState(slots=new, steps=state.steps + 1, ref_view=self.cameras[ref],
-                                 present=[bool(p) for p in present_t])
+                                 present=[bool(p) for p in present_t], obj_index=idx, obj_tokens=obj)
         return z, vis, masks, new_state
 
     @torch.no_grad()
