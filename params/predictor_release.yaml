@@ -23,6 +23,7 @@ train:
   input_noise: 0.05
   unroll_steps: 3
   max_minutes: 45
+  patience: 2               # stop after 2 epochs without a new best validation loss
   num_threads: 2
   device: cpu
   log_every: 20

@@ -156,6 +156,20 @@ def test_short_training_run_saves_and_resumes(tmp_path):
     assert log[0].startswith("step,wall_s") and len(log) > 3
 
 
+def test_early_stopping_after_patience_epochs_without_a_new_best(tmp_path):
+    from c3jepa_ros.train.predictor import DEFAULTS, train
+
+    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    cfg["model"] = {**SMALL.to_dict()}
+    cfg["data"].update(synthetic=True, synthetic_recordings=6, synthetic_length=24, stride=2)
+    # lr 0: the weights never change, so the validation loss never beats epoch 0's
+    cfg["train"].update(epochs=10, batch_size=16, num_threads=1, device="cpu", warmup_steps=1, lr=0.0, patience=2)
+    cfg.update(out=str(tmp_path / "p"), run_dir=str(tmp_path / "run"))
+    result = train(cfg)
+    assert result["last"]["epoch"] == 2  # epoch 0 best, epochs 1 and 2 not better -> stop
+    assert (tmp_path / "p.safetensors").exists()
+
+
 def test_context_variant_initialised_from_short(tmp_path):
     from c3jepa_ros.train.predictor import init_from_short
 

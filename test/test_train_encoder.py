@@ -220,3 +220,22 @@ def test_stage_representations_match_the_state_and_the_label_masks(data, tmp_pat
     frac = np.load(data / "feats" / "d.npz")["priv_frac"].astype(np.float32)  # [T, V, P, 4]
     np.testing.assert_allclose(reps["true_mask_moments"].reshape(6, 4, 2, 3)[:, 0, 0, 0], frac[::3, 0, :, 1].mean(-1),
                                rtol=1e-4)
+
+
+def test_init_from_copies_weights_and_refuses_another_shape(data, tmp_path):
+    from safetensors.torch import load_file
+
+    from c3jepa_ros.model.checkpoint import CheckpointError
+
+    run_train(write_config(tmp_path / "a.yaml", data / "feats", tmp_path / "a", steps=1))
+    # lr 0: one step changes nothing, so the run's checkpoint is the initialisation itself
+    cfg = write_config(tmp_path / "b.yaml", data / "feats", tmp_path / "b", steps=1, lr=0.0,
+                       init_from=str(tmp_path / "a" / "encoder"))
+    assert run_train(cfg) == 0
+    a, b = load_file(tmp_path / "a" / "encoder.safetensors"), load_file(tmp_path / "b" / "encoder.safetensors")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert json.loads((tmp_path / "b" / "encoder.json").read_text())["train"]["init_from"].endswith("a/encoder")
+    other = write_config(tmp_path / "c.yaml", data / "feats", tmp_path / "c", steps=1,
+                         model={**TINY_MODEL, "token_dim": 16}, init_from=str(tmp_path / "a" / "encoder"))
+    with pytest.raises(CheckpointError, match="token_dim"):
+        run_train(other)

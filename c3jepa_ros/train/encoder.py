@@ -39,6 +39,7 @@ DEFAULTS: dict = {
     "anchors": True, "holdout": True, "vis_threshold": 0.002, "sigreg_projections": 1024,
     "window": 6, "batch": 8, "lr": 4e-4, "weight_decay": 0.01, "warmup": 100, "steps": 3000, "grad_clip": 1.0,
     "time_budget_s": 0, "threads": 2, "device": "auto", "seed": 0, "log_every": 20, "ckpt_every": 200,
+    "init_from": "",  # encoder checkpoint stem to start from (fresh optimiser and LR schedule)
     "out": "out/encoder",
 }
 
@@ -180,6 +181,21 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     return losses
 
 
+def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -> None:
+    """Copy the weights of an encoder checkpoint into ``model``; its config, backbone and shapes must match."""
+    from c3jepa_ros.model.checkpoint import CheckpointError, check_state_dict, load_checkpoint
+
+    state, meta = load_checkpoint(stem)
+    if meta.get("backbone_id") and meta["backbone_id"] != backbone_id:
+        raise CheckpointError(f"init_from {stem}: trained on backbone {meta['backbone_id']}, this run uses {backbone_id}")
+    theirs = {k: meta["config"].get(k) for k in ("num_slots", "slot_dim", "token_dim", "fusion", "cameras")}
+    ours = {k: model.config.get(k) for k in theirs}
+    if theirs != ours:
+        raise CheckpointError(f"init_from {stem}: model config {theirs} differs from this run's {ours}")
+    check_state_dict(model, state)
+    model.load_state_dict(state)
+
+
 def lr_at(step: int, cfg: dict) -> float:
     if step < cfg["warmup"]:
         return cfg["lr"] * (step + 1) / cfg["warmup"]
@@ -223,6 +239,10 @@ def main(args: argparse.Namespace) -> int:
     if not cfg["anchors"]:
         model_cfg["identity"] = "fixed"  # no anchors: the identity queries are never trained
     model = OcpdModel(model_cfg).to(ctx.device)
+    if cfg["init_from"] and not (args.resume and (out_dir / "resume.pt").exists()):
+        init_from_checkpoint(model, cfg["init_from"], backbone.backbone_id)
+        if ctx.is_main:
+            print(f"initialised from {cfg['init_from']}")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     step = 0
     if args.resume and (out_dir / "resume.pt").exists():
@@ -297,5 +317,5 @@ def save_encoder(model: OcpdModel, cfg: dict, backbone, stem: str | Path, step: 
     extra = {"backbone_id": backbone.backbone_id, "arm": cfg["arm"],
              "train": {"steps": step, "anchors": cfg["anchors"], "holdout": cfg["holdout"],
                        "losses": cfg["losses"], "window": cfg["window"], "batch": cfg["batch"], "lr": cfg["lr"],
-                       "release": cfg["release"]}}
+                       "release": cfg["release"], "init_from": cfg["init_from"]}}
     return save_checkpoint(stem, model.state_dict(), config, extra)

@@ -17,7 +17,8 @@ Context variants (``model.history: 16 | 32``) start from a short-context checkpo
 (``init_from``): every weight is copied; the time embedding is aligned on the anchor frame
 (positions from the anchor on copy the short model's; older history positions copy its
 first one). AdamW, lr 5e-4, wd 0.05 (Table I); CPU, CUDA or DDP under torchrun (gloo/nccl);
-resumable from ``<run_dir>/train_state.pt``; the best validation checkpoint is written to
+resumable from ``<run_dir>/train_state.pt``; ``train.patience`` > 0 stops after that many
+epochs without a new best validation loss; the best validation checkpoint is written to
 ``out`` with the ``encoder_model_id`` of the tokens in its meta.
 """
 
@@ -45,7 +46,7 @@ DEFAULTS: dict = {
     "train": {"epochs": 30, "batch_size": 256, "lr": 5e-4, "weight_decay": 0.05, "cos_weight": 1.0,
               "mask_prob": 1.0, "input_noise": 0.0, "unroll_steps": 0, "unroll_weight": 0.5, "grad_clip": 1.0,
               "warmup_steps": 50, "max_minutes": 0.0, "seed": 0, "num_threads": 2, "device": "auto",
-              "log_every": 20, "max_steps": 0},
+              "log_every": 20, "max_steps": 0, "patience": 0},
     "init_from": "",
     "out": "out/predictor/predictor",
     "run_dir": "out/predictor",
@@ -166,10 +167,11 @@ def train(cfg: dict, resume: bool = False) -> dict:
     total = tc["epochs"] * len(loader) if not tc["max_steps"] else tc["max_steps"]
     run_dir = Path(cfg["run_dir"])
     state_path = run_dir / "train_state.pt"
-    step, epoch0, best = 0, 0, float("inf")
+    step, epoch0, best, since_best = 0, 0, float("inf"), 0
     if resume:
         step, extra = common.load_train_state(state_path, model, opt)
         epoch0, best = int(extra.get("epoch", 0)), float(extra.get("best", best))
+        since_best = int(extra.get("since_best", 0))
     start = step  # warmup + cosine over the whole run, continued across a resume
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + start + 1) / max(tc["warmup_steps"], 1))
@@ -206,11 +208,19 @@ def train(cfg: dict, resume: bool = False) -> dict:
         if ctx.is_main:
             val_logger.log(step, metrics)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
+        # Early stopping: every rank sees the same validation metrics, so all stop together.
+        since_best = 0 if metrics["val_loss"] < best else since_best + 1
+        if ctx.is_main:
             if metrics["val_loss"] < best:
-                best = metrics["val_loss"]
                 save_predictor(model, cfg["out"], enc, {**meta, "val": metrics})
-            common.save_train_state(state_path, model, opt, step, {"epoch": epoch + 1, "best": best})
+            common.save_train_state(state_path, model, opt, step, {"epoch": epoch + 1, "best": min(best, metrics["val_loss"]),
+                                                                   "since_best": since_best})
+        best = min(best, metrics["val_loss"])
         common.barrier(ctx)
+        if tc["patience"] and since_best >= tc["patience"]:
+            if ctx.is_main:
+                print(f"early stop: validation loss not below {best:.4g} for {since_best} epochs")
+            break
         if stop:
             break
     logger.close()
