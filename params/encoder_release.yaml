@@ -18,7 +18,7 @@ window: 5
 batch: 8
 lr: 2.0e-4
 warmup: 50
-steps: 2400
-time_budget_s: 3600
+steps: 1200
+time_budget_s: 2100
 threads: 2
 out: out/encoder_release
