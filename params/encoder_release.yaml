@@ -1,5 +1,6 @@
 # Main arm continued on the 200-recording release (137 train recordings instead of 32),
-# from the shipped dev-release encoder: fresh optimiser, warmup and cosine schedule.
+# from the dev-release encoder (out/encoder/encoder, model f3a1afaf): fresh optimiser, warmup
+# and cosine schedule. Ship with --ship c3jepa_ros/checkpoints/encoder.
 # c3jepa cache features --release /work/data/release --out /work/data/features
 # c3jepa train encoder --config params/encoder_release.yaml [--resume]
 # Stops at `steps` or after time_budget_s (checkpoint either way). Same model and losses as
@@ -7,7 +8,7 @@
 arm: full
 release: /work/data/release
 features: /work/data/features
-init_from: c3jepa_ros/checkpoints/encoder
+init_from: out/encoder/encoder   # the dev-release run (c3jepa train encoder --config params/encoder.yaml)
 backbone: {kind: small, checkpoint: c3jepa_ros/checkpoints/backbone}
 model: {fusion: xattn, heads: 8, num_slots: 6, slot_dim: 256, token_dim: 128, iters: 2, first_iters: 3, identity: argmax}
 losses: {feat: 1.0, bind: 1.0, merge: 1.0, timesim: 0.10, vis: 0.20, sigreg: 0.03}

@@ -234,7 +234,9 @@ def test_init_from_copies_weights_and_refuses_another_shape(data, tmp_path):
     assert run_train(cfg) == 0
     a, b = load_file(tmp_path / "a" / "encoder.safetensors"), load_file(tmp_path / "b" / "encoder.safetensors")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    assert json.loads((tmp_path / "b" / "encoder.json").read_text())["train"]["init_from"].endswith("a/encoder")
+    meta_b = json.loads((tmp_path / "b" / "encoder.json").read_text())["train"]
+    assert meta_b["init_from"].endswith("a/encoder")
+    assert meta_b["init_from_model_id"] == json.loads((tmp_path / "a" / "encoder.json").read_text())["model_id"]
     other = write_config(tmp_path / "c.yaml", data / "feats", tmp_path / "c", steps=1,
                          model={**TINY_MODEL, "token_dim": 16}, init_from=str(tmp_path / "a" / "encoder"))
     with pytest.raises(CheckpointError, match="token_dim"):

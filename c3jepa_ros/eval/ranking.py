@@ -189,7 +189,10 @@ def main(args: argparse.Namespace) -> int:
               for g in tqdm(range(args.groups), desc="ranking groups", unit="group")]
     result = {"summary": summarize(groups, args.seed), "groups": groups,
               "encoder_model_id": encoder.model_id, "predictor_model_id": predictor.model_id,
-              "command": f"c3jepa eval ranking --groups {args.groups} --seed {args.seed}"}
+              "command": " ".join(["c3jepa eval ranking", f"--groups {args.groups}", f"--seed {args.seed}",
+                                   *([f"--encoder {args.encoder}"] if args.encoder else []),
+                                   *([f"--predictor {args.predictor}"] if args.predictor else []),
+                                   *([f"--image-size {args.image_size}"] if args.image_size else [])])}
     s = result["summary"]
     print(json.dumps({k: s[k] for k in ("groups", "model", "shuffled_control", "encoded_endpoint", "chance", "checks")},
                      indent=2))

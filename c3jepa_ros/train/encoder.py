@@ -181,8 +181,9 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     return losses
 
 
-def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -> None:
-    """Copy the weights of an encoder checkpoint into ``model``; its config, backbone and shapes must match."""
+def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -> str:
+    """Copy the weights of an encoder checkpoint into ``model`` (config, backbone and shapes must
+    match); returns its model id."""
     from c3jepa_ros.model.checkpoint import CheckpointError, check_state_dict, load_checkpoint
 
     state, meta = load_checkpoint(stem)
@@ -194,6 +195,7 @@ def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -
         raise CheckpointError(f"init_from {stem}: model config {theirs} differs from this run's {ours}")
     check_state_dict(model, state)
     model.load_state_dict(state)
+    return meta["model_id"]
 
 
 def lr_at(step: int, cfg: dict) -> float:
@@ -240,9 +242,9 @@ def main(args: argparse.Namespace) -> int:
         model_cfg["identity"] = "fixed"  # no anchors: the identity queries are never trained
     model = OcpdModel(model_cfg).to(ctx.device)
     if cfg["init_from"] and not (args.resume and (out_dir / "resume.pt").exists()):
-        init_from_checkpoint(model, cfg["init_from"], backbone.backbone_id)
+        cfg["init_from_model_id"] = init_from_checkpoint(model, cfg["init_from"], backbone.backbone_id)
         if ctx.is_main:
-            print(f"initialised from {cfg['init_from']}")
+            print(f"initialised from {cfg['init_from']} (model {cfg['init_from_model_id']})")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     step = 0
     if args.resume and (out_dir / "resume.pt").exists():
@@ -317,5 +319,6 @@ def save_encoder(model: OcpdModel, cfg: dict, backbone, stem: str | Path, step: 
     extra = {"backbone_id": backbone.backbone_id, "arm": cfg["arm"],
              "train": {"steps": step, "anchors": cfg["anchors"], "holdout": cfg["holdout"],
                        "losses": cfg["losses"], "window": cfg["window"], "batch": cfg["batch"], "lr": cfg["lr"],
-                       "release": cfg["release"], "init_from": cfg["init_from"]}}
+                       "release": cfg["release"], "init_from": cfg["init_from"],
+                       "init_from_model_id": cfg.get("init_from_model_id", "")}}
     return save_checkpoint(stem, model.state_dict(), config, extra)
