@@ -241,3 +241,10 @@ def test_init_from_copies_weights_and_refuses_another_shape(data, tmp_path):
                          model={**TINY_MODEL, "token_dim": 16}, init_from=str(tmp_path / "a" / "encoder"))
     with pytest.raises(CheckpointError, match="token_dim"):
         run_train(other)
+
+
+def test_release_and_feature_overrides_replace_the_config_paths(data, tmp_path):
+    cfg = write_config(tmp_path / "c.yaml", tmp_path / "missing-features", tmp_path / "run", steps=1)
+    assert run_train(cfg, features=data / "feats", release=data / "release") == 0
+    meta = json.loads((tmp_path / "run" / "encoder.json").read_text())
+    assert meta["train"]["release"] == str(data / "release")

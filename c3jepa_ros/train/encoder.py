@@ -210,6 +210,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from OUT/resume.pt")
     parser.add_argument("--out", type=Path, default=None, help="run directory (overrides config 'out')")
     parser.add_argument("--steps", type=int, default=None, help="override total steps")
+    parser.add_argument("--release", type=Path, default=None, help="release directory (overrides config 'release')")
+    parser.add_argument("--features", type=Path, default=None, help="feature cache (overrides config 'features')")
     parser.add_argument("--time-budget", type=float, default=None, help="stop after this many seconds")
     parser.add_argument("--stop-at", type=int, default=None,
                         help="stop at this step (the LR schedule still spans --steps); for equal-budget arms")
@@ -222,6 +224,9 @@ def main(args: argparse.Namespace) -> int:
         cfg["out"] = str(args.out)
     if args.steps is not None:
         cfg["steps"] = args.steps
+    for key in ("release", "features"):
+        if getattr(args, key, None) is not None:
+            cfg[key] = str(getattr(args, key))
     if args.time_budget is not None:
         cfg["time_budget_s"] = args.time_budget
     torch.set_num_threads(int(cfg["threads"]))
