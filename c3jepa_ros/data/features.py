@@ -189,25 +189,12 @@ def cache_tokens(encoder_stem: str | Path, release_dir: str | Path, out_dir: str
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m c3jepa_ros.data.features --release DIR --out DIR``: build the feature cache."""
-    import argparse
+    """``python -m c3jepa_ros.data.features ...``: the same as ``c3jepa cache features ...``."""
+    import sys
 
-    from c3jepa_ros.model.backbone import DEFAULT_SMALL_CHECKPOINT, load_backbone
+    from c3jepa_ros.cli import main as cli_main
 
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--release", type=Path, required=True)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--backbone", default="small", choices=["small", "dinov3"])
-    parser.add_argument("--checkpoint", default=str(DEFAULT_SMALL_CHECKPOINT), help="small backbone stem")
-    parser.add_argument("--dinov3-path", default=None, help="local DINOv3 model directory")
-    parser.add_argument("--splits", nargs="+", default=["train", "val", "test"])
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    kw = {"checkpoint": args.checkpoint} if args.backbone == "small" else {"path": args.dinov3_path}
-    metas = cache_release_features(args.release, load_backbone(args.backbone, **kw), args.out, tuple(args.splits))
-    print(f"{len(metas)} recordings cached in {args.out}")
-    return 0
+    return cli_main(["cache", "features", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from c3jepa_ros.data.token_windows import TokenRecording, load_token_recordings
+from c3jepa_ros.eval.readout import ridge_solve
 
 ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
 
@@ -66,11 +67,9 @@ def r2_score(pred: np.ndarray, true: np.ndarray) -> float:
 
 
 def ridge_fit_predict(X: np.ndarray, Y: np.ndarray, alpha: float, *others: np.ndarray) -> list[np.ndarray]:
-    """Ridge on standardised inputs, centred outputs; returns predictions for ``others``."""
-    Xs, *Os = _standardise(X, *others)
-    my = Y.mean(0)
-    coef = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(Xs.shape[1]), Xs.T @ (Y - my))  # [F, Y]
-    return [o @ coef + my for o in Os]
+    """Ridge (``eval.readout.ridge_solve``) fit on X, Y; returns predictions for ``others``."""
+    mx, sx, my, coef = ridge_solve(X, Y, alpha)
+    return [((o - mx) / sx) @ coef + my for o in others]
 
 
 def ridge_probe(train: tuple, val: tuple, test: tuple, alphas=ALPHAS) -> dict:

@@ -13,6 +13,18 @@ from typing import Sequence
 import numpy as np
 
 
+def ridge_solve(X: np.ndarray, Y: np.ndarray, alpha: float):
+    """Ridge on standardised inputs and centred outputs: X [N, F], Y [N, Y] -> (mean_x, std_x, mean_y, coef [F, Y]).
+
+    Predict with ``((X - mean_x) / std_x) @ coef + mean_y``.
+    """
+    mx, sx = X.mean(0), X.std(0) + 1e-6
+    my = Y.mean(0)
+    Xs = (X - mx) / sx
+    coef = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(X.shape[1]), Xs.T @ (Y - my))  # [F, Y]
+    return mx, sx, my, coef
+
+
 @dataclass
 class RidgeReadout:
     alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6)
@@ -30,11 +42,7 @@ class RidgeReadout:
         return tokens.reshape(*tokens.shape[:-2], -1)
 
     def _solve(self, X: np.ndarray, Y: np.ndarray, alpha: float):
-        mx, sx = X.mean(0), X.std(0) + 1e-6
-        my = Y.mean(0)
-        Xs = (X - mx) / sx
-        coef = np.linalg.solve(Xs.T @ Xs + alpha * np.eye(X.shape[1]), Xs.T @ (Y - my))  # [F, Y]
-        return mx, sx, my, coef
+        return ridge_solve(X, Y, alpha)
 
     def fit(self, tokens: np.ndarray, y: np.ndarray, groups: Sequence) -> "RidgeReadout":
         """tokens [N, 5, D], y [N, Y], groups [N] (recording ids) -> self."""

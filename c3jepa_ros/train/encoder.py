@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from c3jepa_ros.data.features import FeatureCacheError, cache_release_features, load_cache, read_meta
 from c3jepa_ros.model.backbone import load_backbone
 from c3jepa_ros.model.checkpoint import save_checkpoint
-from c3jepa_ros.model.encoder import FRAME, GRIPPER, MODEL_DEFAULTS, TARGET, OcpdModel
+from c3jepa_ros.model.encoder import CONFIG_KEYS, FRAME, GRIPPER, MODEL_DEFAULTS, TARGET, OcpdModel
 from c3jepa_ros.model.sigreg import SIGReg
 from c3jepa_ros.train import common
 
@@ -189,8 +189,8 @@ def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -
     state, meta = load_checkpoint(stem)
     if meta.get("backbone_id") and meta["backbone_id"] != backbone_id:
         raise CheckpointError(f"init_from {stem}: trained on backbone {meta['backbone_id']}, this run uses {backbone_id}")
-    theirs = {k: meta["config"].get(k) for k in ("num_slots", "slot_dim", "token_dim", "fusion", "cameras")}
-    ours = {k: model.config.get(k) for k in theirs}
+    theirs = {k: meta["config"].get(k) for k in CONFIG_KEYS}
+    ours = {k: model.config.get(k) for k in CONFIG_KEYS}
     if theirs != ours:
         raise CheckpointError(f"init_from {stem}: model config {theirs} differs from this run's {ours}")
     check_state_dict(model, state)

@@ -208,14 +208,14 @@ def train(cfg: dict, resume: bool = False) -> dict:
         if ctx.is_main:
             val_logger.log(step, metrics)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
-        # Early stopping: every rank sees the same validation metrics, so all stop together.
-        since_best = 0 if metrics["val_loss"] < best else since_best + 1
+        # Every rank sees the same validation metrics, so all ranks stop early together.
+        improved = metrics["val_loss"] < best
+        best, since_best = min(best, metrics["val_loss"]), 0 if improved else since_best + 1
         if ctx.is_main:
-            if metrics["val_loss"] < best:
+            if improved:
                 save_predictor(model, cfg["out"], enc, {**meta, "val": metrics})
-            common.save_train_state(state_path, model, opt, step, {"epoch": epoch + 1, "best": min(best, metrics["val_loss"]),
-                                                                   "since_best": since_best})
-        best = min(best, metrics["val_loss"])
+            common.save_train_state(state_path, model, opt, step,
+                                    {"epoch": epoch + 1, "best": best, "since_best": since_best})
         common.barrier(ctx)
         if tc["patience"] and since_best >= tc["patience"]:
             if ctx.is_main:
