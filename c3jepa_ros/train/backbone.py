@@ -4,12 +4,19 @@ Objective: masked denoising autoencoding on sim camera frames. Random 8x8 blocks
 per output patch) are blanked and the image gets Gaussian noise; the stride-8 CNN trunk
 (model/backbone.py) encodes it and a light upsampling decoder must reconstruct the clean
 image, with extra weight on the blanked blocks so features have to carry context from
-neighbouring patches. No labels are used for training. Afterwards the per-channel
-feature mean/std is measured on training frames and stored in the checkpoint.
+neighbouring patches. Afterwards the per-channel feature mean/std is measured on
+training frames and stored in the checkpoint.
 
-Diagnostic only (never a training signal for the backbone): a linear probe from patch
-features to the majority privileged label (background, target, gripper, frame), fit on
-train-split frames and scored on val-split frames, reported in the checkpoint JSON.
+Optional weak-anchor head (``anchor_weight`` > 0, off by default): a 1x1 linear head on
+the patch features is trained with class-balanced cross-entropy against the *weak anchors*
+of train recordings (the same degraded masks, ``sim.anchors.degrade_masks`` with the
+recording's seed, that L_bind uses), on the patches that were not blanked. This puts the
+weak labels into the backbone, which a generic DINOv3 does not have; the checkpoint JSON
+records the objective so no one mistakes it for a self-supervised backbone.
+
+Diagnostic only (never a training signal): a linear probe from patch features to the
+majority *privileged* label (background, target, gripper, frame), fit on train-split
+frames and scored on val-split frames, reported in the checkpoint JSON.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from c3jepa_ros.data.features import patch_fractions
+from c3jepa_ros.data.features import NUM_LABELS, patch_fractions
 from c3jepa_ros.model.backbone import DEFAULT_SMALL_CHECKPOINT, SMALL_DEFAULTS, SmallBackbone
 from c3jepa_ros.model.checkpoint import save_checkpoint
 from c3jepa_ros.train.common import load_config, progress, seed_everything
@@ -33,7 +40,7 @@ DEFAULTS: dict = {
     "release": "/work/data/release-dev", "out": str(DEFAULT_SMALL_CHECKPOINT),
     "model": dict(SMALL_DEFAULTS), "steps": 1200, "batch": 32, "lr": 2e-3, "weight_decay": 1e-4,
     "mask_ratio": 0.4, "noise_std": 0.03, "masked_weight": 2.0, "max_recordings": 24, "frames_per_recording": 160,
-    "probe_recordings": 6, "threads": 2, "seed": 0, "time_budget_s": 540,
+    "probe_recordings": 6, "threads": 2, "seed": 0, "time_budget_s": 540, "anchor_weight": 0.0,
 }
 
 
@@ -64,11 +71,17 @@ def corrupt(images: torch.Tensor, mask_ratio: float, noise_std: float, block: in
 
 
 def load_frames(release: Path, split: str, max_recordings: int, per_recording: int, seed: int,
-                with_masks: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-    """Sample camera frames (uint8 [N, H, W, 3]) and optionally privileged masks from one split."""
+                with_masks: bool = False, anchors: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """Sample camera frames (uint8 [N, H, W, 3]) and optionally label masks from one split.
+
+    with_masks: the privileged masks (uint8 [N, H, W]); anchors: the weak anchors instead
+    (degraded with each recording's seed), only frames whose anchor exists.
+    """
+    from c3jepa_ros.data.features import weak_anchors
     from c3jepa_ros.data.manifest import load_manifest
     from c3jepa_ros.data.recording import load_recording
 
+    with_masks = with_masks or anchors
     manifest = load_manifest(release / "manifest.json")
     entries = [r for r in manifest.recordings if r.split == split]
     if not entries:
@@ -80,11 +93,14 @@ def load_frames(release: Path, split: str, max_recordings: int, per_recording: i
         rec = load_recording(release / entry.path, cameras=tuple(manifest.cameras), state_dt=manifest.state_dt,
                              privileged=with_masks)
         ok = rec.present if not with_masks or rec.masks is None else rec.present & rec.mask_present
+        labels = rec.masks
+        if anchors and rec.masks is not None:
+            labels, ok = weak_anchors(rec.masks, ok, int(entry.seed))  # [T, V, H, W], [T, V]
         t_idx, v_idx = np.nonzero(ok)
         pick = rng.permutation(len(t_idx))[:per_recording]
         images.append(rec.images[t_idx[pick], v_idx[pick]])
-        if with_masks and rec.masks is not None:
-            masks.append(rec.masks[t_idx[pick], v_idx[pick]])
+        if with_masks and labels is not None:
+            masks.append(labels[t_idx[pick], v_idx[pick]])
     imgs = np.concatenate(images, axis=0)
     return imgs, (np.concatenate(masks, axis=0) if with_masks and masks else None)
 
@@ -116,8 +132,22 @@ def linear_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Ten
         out[f"recall_{names[c]}"] = tp / n_true if n_true else float("nan")
         if n_true:
             ious.append(tp / max(1, n_true + n_pred - tp))
+            out[f"iou_{names[c]}"] = ious[-1]
     out["mean_iou"] = float(np.mean(ious)) if ious else float("nan")
     return out
+
+
+def anchor_cross_entropy(logits: torch.Tensor, frac: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """Class-balanced soft cross-entropy: logits [B, 4, h, w], label fractions [B, h, w, 4], weight [B, h, w].
+
+    Each label's term is averaged over the patches it covers, then labels are averaged, so
+    the 1-5 patch objects count as much as the background (as L_bind does).
+    """
+    logp = F.log_softmax(logits, dim=1).permute(0, 2, 3, 1)  # [B, h, w, 4]
+    mass = frac * weight[..., None]  # [B, h, w, 4]
+    per_label = -(mass * logp).sum(dim=(0, 1, 2)) / mass.sum(dim=(0, 1, 2)).clamp_min(1e-6)  # [4]
+    present = mass.sum(dim=(0, 1, 2)) > 0  # [4]
+    return per_label[present].mean()
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -135,11 +165,20 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(int(cfg["threads"]))
     seed_everything(int(cfg["seed"]))
     release = Path(cfg["release"])
-    images, _ = load_frames(release, "train", cfg["max_recordings"], cfg["frames_per_recording"], cfg["seed"])
-    print(f"pretraining on {len(images)} train frames of {images.shape[1:3]}")
+    anchor_weight = float(cfg["anchor_weight"])
+    images, anchor_masks = load_frames(release, "train", cfg["max_recordings"], cfg["frames_per_recording"],
+                                       cfg["seed"], anchors=anchor_weight > 0)
+    if anchor_weight > 0 and anchor_masks is None:
+        raise RuntimeError(f"anchor_weight > 0 but the train recordings of {release} have no masks to degrade")
+    print(f"pretraining on {len(images)} train frames of {images.shape[1:3]}"
+          + (f", weak-anchor head weight {anchor_weight}" if anchor_weight > 0 else ""))
     backbone = SmallBackbone(cfg["model"])
     decoder = PixelDecoder(backbone.feature_dim)
+    anchor_head = nn.Conv2d(backbone.feature_dim, NUM_LABELS, 1)
     params = list(backbone.trunk.parameters()) + list(decoder.parameters())
+    if anchor_weight > 0:
+        params += list(anchor_head.parameters())
+        anchor_frac = torch.from_numpy(patch_fractions(anchor_masks, backbone.grid))  # [N, P, 4]
     opt = torch.optim.AdamW(params, lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg["lr"], total_steps=cfg["steps"], pct_start=0.1)
     backbone.trunk.train()
@@ -148,16 +187,27 @@ def main(args: argparse.Namespace) -> int:
     for step in bar:
         idx = np.random.randint(0, len(images), cfg["batch"])
         x = backbone.resize(torch.from_numpy(images[idx]).permute(0, 3, 1, 2).float() / 255.0)  # [B, 3, H, W]
-        x = torch.where(torch.rand(x.shape[0], 1, 1, 1) < 0.5, x, x.flip(-1))  # horizontal flip augmentation
+        flip = torch.rand(x.shape[0]) < 0.5  # [B] horizontal flip augmentation
+        x = torch.where(flip[:, None, None, None], x.flip(-1), x)
         xc, m = corrupt(x, cfg["mask_ratio"], cfg["noise_std"])
-        recon = decoder(backbone.trunk(xc))
+        fmap = backbone.trunk(xc)  # [B, d_p, h, w]
+        recon = decoder(fmap)
         err = (recon - x).square().mean(dim=1, keepdim=True)  # [B, 1, H, W]
         loss = (err * (1 + (cfg["masked_weight"] - 1) * m)).mean()
+        if anchor_weight > 0:
+            h, w = backbone.grid
+            frac = anchor_frac[idx].reshape(-1, h, w, NUM_LABELS)  # [B, h, w, 4]
+            frac = torch.where(flip[:, None, None, None], frac.flip(2), frac).float()
+            seen = 1.0 - F.adaptive_max_pool2d(m, (h, w))[:, 0]  # [B, h, w]: patch not blanked
+            loss_anchor = anchor_cross_entropy(anchor_head(fmap), frac, seen)
+            loss = loss + anchor_weight * loss_anchor
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         last = {"loss": float(loss), "masked_mse": float((err * m).sum() / m.sum().clamp_min(1))}
+        if anchor_weight > 0:
+            last["anchor_ce"] = float(loss_anchor)
         bar.set_postfix(loss=f"{last['loss']:.4f}")
         if time.time() - t0 > cfg["time_budget_s"]:
             print(f"time budget {cfg['time_budget_s']} s reached at step {step + 1}")
@@ -183,7 +233,9 @@ def main(args: argparse.Namespace) -> int:
     except RuntimeError as exc:  # e.g. no val split: the probe is a diagnostic, training still counts
         probe = {"skipped": str(exc)}
     model_id = save_checkpoint(cfg["out"], backbone.state_dict(), backbone.config,
-                               {"kind": "small", "objective": "masked denoising autoencoder (pixels)",
+                               {"kind": "small", "objective": "masked denoising autoencoder (pixels)" + (
+                                   f" + weak-anchor patch head (weight {anchor_weight}, train-split anchors)"
+                                   if anchor_weight > 0 else ""),
                                 "train": {"steps": step + 1, "seconds": round(train_s, 1), "frames": int(len(images)),
                                           "release": str(release), **last},
                                 "linear_probe_val": probe})

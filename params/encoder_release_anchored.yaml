@@ -1,0 +1,24 @@
+# Main arm from scratch on the 200-recording release (137 train recordings), on the
+# weakly supervised small backbone (params/backbone_anchored.yaml). Same model and paper
+# loss weights as params/encoder.yaml; 2 400 steps, 2 threads (about 40 min here).
+# c3jepa train backbone --config params/backbone_anchored.yaml
+# c3jepa cache features --release /work/data/release --out /work/data/features-anchored \
+#     --checkpoint out/backbone_anchored/backbone --threads 2
+# c3jepa train encoder --config params/encoder_release_anchored.yaml [--resume]
+arm: full
+release: /work/data/release
+features: /work/data/features-anchored
+backbone: {kind: small, checkpoint: out/backbone_anchored/backbone}
+model: {fusion: xattn, heads: 8, num_slots: 6, slot_dim: 256, token_dim: 128, iters: 2, first_iters: 3, identity: argmax}
+losses: {feat: 1.0, bind: 1.0, merge: 1.0, timesim: 0.10, vis: 0.20, sigreg: 0.03}
+anchors: true
+holdout: true
+sigreg_projections: 256
+window: 5
+batch: 8
+lr: 4.0e-4
+warmup: 100
+steps: 2400
+time_budget_s: 2700
+threads: 2
+out: out/encoder_anchored
