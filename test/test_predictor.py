@@ -168,6 +168,15 @@ def test_early_stopping_after_patience_epochs_without_a_new_best(tmp_path):
     result = train(cfg)
     assert result["last"]["epoch"] == 2  # epoch 0 best, epochs 1 and 2 not better -> stop
     assert (tmp_path / "p.safetensors").exists()
+    # The same holds when the free-rollout validation error picks the checkpoint.
+    cfg["train"]["select_on"] = "val_roll_mse"
+    cfg.update(out=str(tmp_path / "q"), run_dir=str(tmp_path / "run_q"))
+    result = train(cfg)
+    assert result["select_on"] == "val_roll_mse" and result["last"]["epoch"] == 2
+    assert abs(result["best_val_loss"] - result["last"]["val_roll_mse"]) < 1e-9  # lr 0: every epoch scores the same
+    cfg["train"]["select_on"] = "val_cosine"
+    with pytest.raises(ValueError, match="select_on"):
+        train(cfg)
 
 
 def test_context_variant_initialised_from_short(tmp_path):

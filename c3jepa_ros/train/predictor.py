@@ -18,8 +18,11 @@ Context variants (``model.history: 16 | 32``) start from a short-context checkpo
 (positions from the anchor on copy the short model's; older history positions copy its
 first one). AdamW, lr 5e-4, wd 0.05 (Table I); CPU, CUDA or DDP under torchrun (gloo/nccl);
 resumable from ``<run_dir>/train_state.pt``; ``train.patience`` > 0 stops after that many
-epochs without a new best validation loss; the best validation checkpoint is written to
-``out`` with the ``encoder_model_id`` of the tokens in its meta.
+epochs without a new best validation score; the best validation checkpoint is written to
+``out`` with the ``encoder_model_id`` of the tokens in its meta. ``train.select_on`` names
+the score: ``val_loss`` (teacher-forced loss, the default) or ``val_roll_mse`` (terminal
+error of a free 12-step rollout on the validation recordings, what MPC and the rollout
+evaluation use).
 """
 
 from __future__ import annotations
@@ -46,11 +49,12 @@ DEFAULTS: dict = {
     "train": {"epochs": 30, "batch_size": 256, "lr": 5e-4, "weight_decay": 0.05, "cos_weight": 1.0,
               "mask_prob": 1.0, "input_noise": 0.0, "unroll_steps": 0, "unroll_weight": 0.5, "grad_clip": 1.0,
               "warmup_steps": 50, "max_minutes": 0.0, "seed": 0, "num_threads": 2, "device": "auto",
-              "log_every": 20, "max_steps": 0, "patience": 0},
+              "log_every": 20, "max_steps": 0, "patience": 0, "select_on": "val_loss"},
     "init_from": "",
     "out": "out/predictor/predictor",
     "run_dir": "out/predictor",
 }
+SELECT_ON = ("val_loss", "val_roll_mse")  # validation scores that can pick the checkpoint
 
 
 class TrainStep(nn.Module):
@@ -139,6 +143,8 @@ def evaluate(model: ControlPredictor, loader: DataLoader, device: torch.device) 
 
 def train(cfg: dict, resume: bool = False) -> dict:
     tc = cfg["train"]
+    if tc["select_on"] not in SELECT_ON:
+        raise ValueError(f"train.select_on must be one of {SELECT_ON}, got {tc['select_on']!r}")
     torch.set_num_threads(int(tc["num_threads"]))
     ctx = common.init_distributed(tc["device"])
     common.seed_everything(int(tc["seed"]) + ctx.rank)
@@ -209,8 +215,9 @@ def train(cfg: dict, resume: bool = False) -> dict:
             val_logger.log(step, metrics)
             print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in metrics.items()))
         # Every rank sees the same validation metrics, so all ranks stop early together.
-        improved = metrics["val_loss"] < best
-        best, since_best = min(best, metrics["val_loss"]), 0 if improved else since_best + 1
+        score = metrics[tc["select_on"]]
+        improved = score < best
+        best, since_best = min(best, score), 0 if improved else since_best + 1
         if ctx.is_main:
             if improved:
                 save_predictor(model, cfg["out"], enc, {**meta, "val": metrics})
@@ -219,14 +226,14 @@ def train(cfg: dict, resume: bool = False) -> dict:
         common.barrier(ctx)
         if tc["patience"] and since_best >= tc["patience"]:
             if ctx.is_main:
-                print(f"early stop: validation loss not below {best:.4g} for {since_best} epochs")
+                print(f"early stop: {tc['select_on']} not below {best:.4g} for {since_best} epochs")
             break
         if stop:
             break
     logger.close()
     val_logger.close()
     common.cleanup_distributed(ctx)
-    return {"best_val_loss": best, "last": metrics, "out": cfg["out"], "encoder_model_id": enc,
+    return {"best_val_loss": best, "select_on": tc["select_on"], "last": metrics, "out": cfg["out"], "encoder_model_id": enc,
             "is_main": ctx.is_main}
 
 
@@ -245,5 +252,5 @@ def main(args: argparse.Namespace) -> int:
         cfg["train"]["device"] = args.device
     result = train(cfg, resume=args.resume)
     if result["is_main"]:
-        print(f"best val loss {result['best_val_loss']:.4g}; checkpoint {result['out']}")
+        print(f"best {result['select_on']} {result['best_val_loss']:.4g}; checkpoint {result['out']}")
     return 0
