@@ -131,6 +131,23 @@ def test_binding_learns_on_synthetic_features(data, tmp_path):
                 "target_heldout_dice_rear", "gripper_identity_agreement"):
         assert m[key] is not None and np.isfinite(m[key]), key
     assert 1.0 <= m["target_rankme"] <= 32.0
+    # This release has caches but no recordings on disk: the anchor reference says it skipped.
+    assert len(res["reference"]["anchor_reference_skipped"]) == 1
+
+
+def test_anchor_reference_scores_the_degraded_anchors_against_the_labels():
+    masks = np.zeros((6, 4, 96, 96), np.uint8)
+    masks[:, :, 30:62, 20:60] = 1  # a target block of about 4 x 5 patches
+    masks[:, :, 70:90, 60:90] = 2
+    valid = np.ones((6, 4), bool)
+    valid[0] = False  # frames without a label mask never count
+    acc = eval_encoder.Acc()
+    eval_encoder.anchor_reference(masks, valid, seed=3, grid=(12, 12), acc=acc)
+    res = acc.result()
+    # Degraded (blocky, eroded or dilated) anchors overlap the true object well but not exactly.
+    assert 0.5 < res["target_anchor_group_dice"] < 1.0
+    assert 0.3 < res["gripper_anchor_group_dice"] <= 1.0
+    assert acc.n["target_anchor_group_dice"] <= 5 * 4
 
 
 def test_training_never_reads_other_splits(data, tmp_path):

@@ -23,6 +23,11 @@ variants pool intersections and sizes over all counted frames.
 - RankMe effective rank of fused target/gripper tokens over all test states.
 - slot stability: consecutive-state token cosine per bound slot, consecutive group-mask IoU,
   and the fraction of views where affinity argmax agrees with the designated slot.
+- anchor reference (``reference.*_anchor_group_dice``): the weak anchors the binding loss
+  learns from (``degrade_masks`` with each recording's seed, computed here for the split
+  under evaluation and used for nothing else) scored against the same privileged patch
+  labels, on the counted frames whose anchor exists. It shows how far the weak labels
+  themselves are from the target at this patch grid.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from c3jepa_ros.data.features import load_cache, patch_fractions, read_meta
+from c3jepa_ros.data.features import load_cache, patch_fractions, read_meta, weak_anchors
 from c3jepa_ros.data.manifest import load_manifest
 from c3jepa_ros.model.encoder import GRIPPER, TARGET, load_encoder
 
@@ -168,8 +173,25 @@ def evaluate_recording(enc, d: dict, acc: Acc, fused_store: dict) -> None:
                 acc.add(f"{name}_{key}", (g * err).sum(-1) / g.sum(-1).clamp_min(1e-6), seen)
 
 
+def anchor_reference(masks: np.ndarray, mask_valid: np.ndarray, seed: int, grid: tuple[int, int],
+                     acc: Acc) -> None:
+    """Score a recording's weak anchors against its privileged patch labels (see module doc).
+
+    masks uint8 [T, V, H, W] privileged labels, mask_valid bool [T, V], seed: the recording's
+    anchor seed. Adds ``<object>_anchor_group_dice`` (and ``_pooled``) to ``acc``.
+    """
+    anchors, a_valid = weak_anchors(masks, mask_valid, seed)  # [T, V, H, W], [T, V]
+    t, v = a_valid.shape
+    frac = lambda m: torch.from_numpy(patch_fractions(m.reshape(t * v, *m.shape[2:]), grid)).view(t, v, -1, 4)
+    a_lab, labels = frac(anchors).argmax(-1), frac(masks).argmax(-1)  # [T, V, P] majority labels
+    for name, (_, label) in OBJECTS.items():
+        g = (labels == label).float()
+        seen = torch.from_numpy(a_valid & mask_valid) & (g.sum(-1) >= 1)  # [T, V]
+        acc.add_dice(f"{name}_anchor_group_dice", (a_lab == label).float(), g, seen)
+
+
 def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", feature_dir: str | Path | None = None,
-             max_recordings: int | None = None) -> dict:
+             max_recordings: int | None = None, with_anchor_reference: bool = True) -> dict:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     enc = load_encoder(checkpoint)
     release = Path(release)
@@ -177,10 +199,24 @@ def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", f
     entries = [r for r in manifest.recordings if r.split == split][:max_recordings]
     if not entries:
         raise RuntimeError(f"release {release} has no {split!r} recordings")
-    acc, fused, t0, states = Acc(), {}, time.time(), 0
+    from c3jepa_ros.data.bag import BagError
+    from c3jepa_ros.data.recording import load_recording
+
+    acc, ref, fused, t0, states, skipped = Acc(), Acc(), {}, time.time(), 0, []
     for entry in entries:
         d = recording_arrays(enc, entry, release, manifest, Path(feature_dir) if feature_dir else None)
         evaluate_recording(enc, d, acc, fused)
+        if with_anchor_reference:
+            try:
+                rec = load_recording(release / entry.path, cameras=tuple(manifest.cameras), state_dt=manifest.state_dt)
+            except (OSError, BagError) as exc:
+                skipped.append(f"{entry.id}: {exc}")
+            else:
+                if rec.masks is None:
+                    skipped.append(f"{entry.id}: no privileged label masks")
+                else:
+                    anchor_reference(rec.masks, rec.mask_present & rec.present, int(entry.seed),
+                                     tuple(enc.model.grid), ref)
         states += int(d["present"].shape[0])
     res = acc.result()
     metrics = {k: v for k, v in res.items() if "_slot" not in k}
@@ -195,7 +231,8 @@ def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", f
     return {"checkpoint": str(checkpoint), "model_id": enc.model_id, "backbone_id": enc.backbone_id,
             "arm": json.loads(Path(str(checkpoint) + ".json").read_text()).get("arm"),
             "release": str(release), "split": split, "recordings": len(entries), "states": states,
-            "eval_s": round(time.time() - t0, 1), "metrics": metrics}
+            "eval_s": round(time.time() - t0, 1), "metrics": metrics,
+            "reference": {**ref.result(), "anchor_reference_skipped": skipped}}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -205,12 +242,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--features", type=Path, default=None, help="feature cache directory to reuse")
     parser.add_argument("--max-recordings", type=int, default=None)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--no-anchor-reference", action="store_true",
+                        help="skip scoring the weak anchors themselves (saves loading the label masks)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
 
 
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
-    result = evaluate(args.checkpoint, args.release, args.split, args.features, args.max_recordings)
+    result = evaluate(args.checkpoint, args.release, args.split, args.features, args.max_recordings,
+                      with_anchor_reference=not args.no_anchor_reference)
     text = json.dumps(result, indent=2)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -218,5 +258,9 @@ def main(args: argparse.Namespace) -> int:
     keys = ["feature_mse"] + [f"{o}_{k}" for o in OBJECTS for k in
                               ("group_dice", "group_dice_best_slot", "decoder_dice", "heldout_dice",
                                "heldout_dice_floor", "rankme")]
-    print(json.dumps({k: result["metrics"].get(k) for k in keys}, indent=1))
+    summary = {k: result["metrics"].get(k) for k in keys}
+    summary.update({k: v for k, v in result["reference"].items() if k.endswith("_anchor_group_dice")})
+    if result["reference"]["anchor_reference_skipped"]:
+        print(f"anchor reference skipped for {len(result['reference']['anchor_reference_skipped'])} recordings")
+    print(json.dumps(summary, indent=1))
     return 0
