@@ -1,7 +1,8 @@
-# Built-in small backbone: masked denoising autoencoder on sim frames (train split).
+# Built-in small backbone, self-supervised only: masked denoising autoencoder on sim frames
+# (train split). Model id bfdccf8a151f74c1, shipped until the weak-anchor backbone replaced it.
 # c3jepa train backbone --config params/backbone.yaml
 release: /work/data/release-dev
-out: c3jepa_ros/checkpoints/backbone
+out: out/backbone_ssl/backbone   # the shipped backbone is params/backbone_anchored.yaml's
 model: {input_size: [96, 96], feature_dim: 64, widths: [32, 64, 96], res_blocks: 2}
 steps: 500
 batch: 32

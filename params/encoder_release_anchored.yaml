@@ -1,6 +1,6 @@
 # Main arm from scratch on the 200-recording release (137 train recordings), on the
 # weakly supervised small backbone (params/backbone_anchored.yaml). Same model and paper
-# loss weights as params/encoder.yaml; 2 400 steps, 2 threads (about 40 min here).
+# loss weights as params/encoder.yaml; 3 000 steps, 2 threads (about 45 min here).
 # c3jepa train backbone --config params/backbone_anchored.yaml
 # c3jepa cache features --release /work/data/release --out /work/data/features-anchored \
 #     --checkpoint out/backbone_anchored/backbone --threads 2
@@ -18,7 +18,7 @@ window: 5
 batch: 8
 lr: 4.0e-4
 warmup: 100
-steps: 2400
-time_budget_s: 2700
+steps: 3000
+time_budget_s: 3300
 threads: 2
 out: out/encoder_anchored

@@ -1,6 +1,6 @@
 # Predictor on the 200-recording release (137 train / 32 val / 31 test recordings, 30 s each),
-# tokens of the shipped encoder: c3jepa cache tokens --release /work/data/release \
-#   --features /work/data/features --out /work/data/tokens
+# tokens of the shipped encoder: c3jepa cache tokens --encoder c3jepa_ros/checkpoints/encoder \
+#   --release /work/data/release --features /work/data/features-anchored --out /work/data/tokens-anchored
 # c3jepa train predictor --config params/predictor_release.yaml [--resume]
 # Table I optimiser (lr 5e-4, wd 0.05); batch 128 instead of 256 to get more updates per
 # CPU minute; a light dropout / input noise and 3 free-rollout steps in the loss (the
@@ -10,7 +10,7 @@ model:
   future: 12
   dropout: 0.1
 data:
-  tokens_dir: /work/data/tokens
+  tokens_dir: /work/data/tokens-anchored
   release_dir: /work/data/release
   stride: 1
   val_stride: 4
@@ -23,9 +23,10 @@ train:
   input_noise: 0.05
   unroll_steps: 3
   max_minutes: 45
-  patience: 2               # stop after 2 epochs without a new best validation loss
+  patience: 2               # stop after 2 epochs without a new best validation score
+  select_on: val_roll_mse   # the score: free 12-step rollout error on the val recordings
   num_threads: 2
   device: cpu
   log_every: 20
-out: out/predictor_release/predictor
-run_dir: out/predictor_release
+out: out/predictor_anchored/predictor
+run_dir: out/predictor_anchored
