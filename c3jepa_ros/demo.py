@@ -71,6 +71,9 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
             proc.wait()
 
 
+REPLAY_MATCH_WAIT_S = 4.0  # replay waits this long for its publishers to be matched
+
+
 def _wait_for_graph(checks: dict[str, tuple[str, str, int]], procs: dict[str, subprocess.Popen],
                     timeout: float) -> None:
     """Block until every (kind, topic, n) check holds on the graph, or raise naming what failed."""
@@ -160,8 +163,11 @@ def main(args: argparse.Namespace) -> int:
                                  out / "record.log")
         _wait_for_graph({"recorder subscribed": ("sub", "/mpc/setpoint", 1)}, procs, timeout=60)
         print("[demo] nodes up; replaying", flush=True)
-        replay = subprocess.run([sys.executable, "-m", "c3jepa_ros.cli", "replay", str(bag), "--rate", str(args.rate)],
-                                env=env)
+        # The replay's publishers are new: wait until the nodes' subscriptions have matched
+        # them, or the first camera sets are lost to discovery (the /sim topics have no
+        # subscriber here, so this always waits the full few seconds for those).
+        replay = subprocess.run([sys.executable, "-m", "c3jepa_ros.cli", "replay", str(bag), "--rate", str(args.rate),
+                                 "--wait-for-subscribers", str(REPLAY_MATCH_WAIT_S)], env=env)
         if replay.returncode != 0:
             raise RuntimeError(f"replay failed with code {replay.returncode}")
         time.sleep(2.0)  # let the last states and plans reach the recorder

@@ -32,6 +32,10 @@ def test_sample_loads_with_privileged_masks(record):
     # The gripper is in view of some camera in every state; the frame label is always there.
     assert ((rec.masks == 2).reshape(t, -1).any(axis=1)).all()
     assert ((rec.masks == 3).reshape(t, -1).any(axis=1)).all()
+    # The demo report counts states against the recording's camera sets (one per state step).
+    from c3jepa_ros.eval.run_report import camera_sets_in
+
+    assert camera_sets_in(BAGS / record["path"]) == t
 
 
 def test_auto_grasp_sample_has_approach_and_grasp_phases():

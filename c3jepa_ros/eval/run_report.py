@@ -167,12 +167,27 @@ def check_mcap(run_bag: str | Path) -> dict[str, Any]:
     return {"decoded": dict(counts), "total": int(sum(counts.values()))}
 
 
+def camera_sets_in(recording: str | Path) -> int:
+    """Number of camera sets in a recording bag: the smallest per-camera image count."""
+    from c3jepa_ros.data.bag import BagReader
+
+    with BagReader(recording) as bag:
+        counts = [info.count for topic, info in bag.topics().items() if "/rov/camera/" in topic]
+    return min(counts) if counts else 0
+
+
 def write_report(run_bag: str | Path, recording: str | Path, out_dir: str | Path, state_dt: float = 0.25,
                  predictor_stem: str | Path | None = None) -> dict[str, Any]:
     """Summary dict of a run (and report.png in out_dir)."""
     run = read_run(run_bag)
     report = summarize_run(run, state_dt)
     report["mcap_check"] = check_mcap(run_bag)
+    if report.get("ocpd_state"):
+        # Camera sets the recording holds vs states the encoder published: a shortfall means
+        # images that never reached the encoder (e.g. sent before discovery matched).
+        sets = camera_sets_in(recording)
+        report["ocpd_state"]["camera_sets_in_recording"] = sets
+        report["ocpd_state"]["states_short_of_sets"] = max(0, sets - report["ocpd_state"]["count"])
     rollout = None
     if len(run["states"]) >= 16:
         from c3jepa_ros.checkpoints import default_stem
@@ -202,7 +217,9 @@ def print_report(report: dict[str, Any]) -> None:
         lines.append(f"/ocpd/state           {s['count']} states, {s.get('rate_hz', 0):.2f} Hz, "
                      f"latency p50 {s['latency_ms']['p50']:.1f} ms / p95 {s['latency_ms']['p95']:.1f} ms, "
                      f"encode p50 {s['encode_ms']['p50']:.1f} ms, degraded {s['degraded']}, "
-                     f"gaps>1.5 steps {s.get('gaps_over_1.5_steps', 0)}, lost {s['lost_in_transport']}")
+                     f"gaps>1.5 steps {s.get('gaps_over_1.5_steps', 0)}, lost {s['lost_in_transport']}"
+                     + (f", {s['states_short_of_sets']} of the recording's {s['camera_sets_in_recording']} camera sets "
+                        "never became states" if s.get("states_short_of_sets") else ""))
     else:
         lines.append("/ocpd/state           NOTHING RECEIVED")
     r = report.get("ranked_candidates")
