@@ -47,12 +47,14 @@ def sample_bag() -> tuple[Path, dict[str, Any]]:
     return ROOT / "bags" / record["path"], record
 
 
-def _camera_transport_is_compressed(bag: Path) -> bool:
-    """Whether the recording's camera topics are CompressedImage (``.../compressed``)."""
+def _suite_inputs(bag: Path) -> list[str]:
+    """The recording's vehicle topics (cameras and commands): what encoder_node and mpc_node read.
+
+    The privileged ``/sim/*`` topics are for evaluation, which reads them from the bag."""
     from c3jepa_ros.data.bag import BagReader
 
     with BagReader(bag) as reader:
-        return any(t.startswith("/rov/camera/") and t.endswith("/compressed") for t in reader.topics())
+        return sorted(t for t in reader.topics() if t.startswith("/rov/"))
 
 
 def _spawn(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
@@ -71,7 +73,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
             proc.wait()
 
 
-REPLAY_MATCH_WAIT_S = 4.0  # replay waits this long for its publishers to be matched
+REPLAY_MATCH_WAIT_S = 10.0  # most the replay waits for its publishers to be matched
 
 
 def _wait_for_graph(checks: dict[str, tuple[str, str, int]], procs: dict[str, subprocess.Popen],
@@ -145,7 +147,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"[demo] goal: state {goal['index']} at {goal['stamp_s']:.2f} s ({goal['frame']})", flush=True)
 
     sim_time = ["-p", "use_sim_time:=true"]
-    compressed = _camera_transport_is_compressed(bag)
+    inputs = _suite_inputs(bag)
+    compressed = any(t.startswith("/rov/camera/") and t.endswith("/compressed") for t in inputs)
     camera_topic = "/rov/camera/rear/image_raw" + ("/compressed" if compressed else "")
     procs = {
         "encoder_node": _spawn(["encoder-node", "--ros-args", *sim_time, "-p", f"compressed:={str(compressed).lower()}"],
@@ -164,10 +167,10 @@ def main(args: argparse.Namespace) -> int:
         _wait_for_graph({"recorder subscribed": ("sub", "/mpc/setpoint", 1)}, procs, timeout=60)
         print("[demo] nodes up; replaying", flush=True)
         # The replay's publishers are new: wait until the nodes' subscriptions have matched
-        # them, or the first camera sets are lost to discovery (the /sim topics have no
-        # subscriber here, so this always waits the full few seconds for those).
+        # them, or the first camera sets are lost to discovery. Only the topics the suite
+        # reads are replayed, so the wait ends as soon as those are matched.
         replay = subprocess.run([sys.executable, "-m", "c3jepa_ros.cli", "replay", str(bag), "--rate", str(args.rate),
-                                 "--wait-for-subscribers", str(REPLAY_MATCH_WAIT_S)], env=env)
+                                 "--topics", *inputs, "--wait-for-subscribers", str(REPLAY_MATCH_WAIT_S)], env=env)
         if replay.returncode != 0:
             raise RuntimeError(f"replay failed with code {replay.returncode}")
         time.sleep(2.0)  # let the last states and plans reach the recorder

@@ -174,9 +174,9 @@ def main(args: argparse.Namespace) -> int:
           + (f", weak-anchor head weight {anchor_weight}" if anchor_weight > 0 else ""))
     backbone = SmallBackbone(cfg["model"])
     decoder = PixelDecoder(backbone.feature_dim)
-    anchor_head = nn.Conv2d(backbone.feature_dim, NUM_LABELS, 1)
     params = list(backbone.trunk.parameters()) + list(decoder.parameters())
     if anchor_weight > 0:
+        anchor_head = nn.Conv2d(backbone.feature_dim, NUM_LABELS, 1)  # training-only, not shipped
         params += list(anchor_head.parameters())
         anchor_frac = torch.from_numpy(patch_fractions(anchor_masks, backbone.grid))  # [N, P, 4]
     opt = torch.optim.AdamW(params, lr=cfg["lr"], weight_decay=cfg["weight_decay"])
