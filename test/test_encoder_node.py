@@ -155,6 +155,15 @@ def test_bad_images_are_counted_and_the_node_keeps_running(graph, encoder):
     start = time.monotonic()
     publish_cameras(graph, 2.0, extra={3: ("front", big), 5: ("right", wrong)})
     time.sleep(0.3)
+    for cam, msg in (("front", big), ("right", wrong)):
+        if encoder.bad_images[cam] == before[cam]:
+            # Sensor-data QoS keeps only the newest few images per camera: on a loaded machine
+            # the bad one can be overwritten before the executor takes it. That is transport
+            # (KEEP_LAST), not the node; send it once more on a quiet topic.
+            graph.cam_pubs[cam].publish(msg)
+            deadline = time.monotonic() + 2.0
+            while encoder.bad_images[cam] == before[cam] and time.monotonic() < deadline:
+                time.sleep(0.02)
     assert encoder.bad_images["front"] == before["front"] + 1
     assert encoder.bad_images["right"] == before["right"] + 1
     states = [t for t in graph.times("/ocpd/state", start) if t > start + 1.0]
