@@ -5,6 +5,12 @@ step costs milliseconds) and saved through ``model.checkpoint``, so the nodes lo
 exactly as they load trained ones. ``Graph`` owns one rclpy Context on its own domain id
 and spins the node under test plus a probe node on a background executor thread; the
 probe records everything published on the topics the test asks for.
+
+The executor is single-threaded, as ``rclpy.spin`` is for a node run from the CLI. rclpy's
+MultiThreadedExecutor (Jazzy) re-yields every task still queued in its thread pool instead
+of waiting (ros2/rclpy#1452, fixed upstream by #1547): with the node's image callbacks
+queued it spins thousands of times a second holding the GIL, and on a 2-core runner the
+test thread publishing the cameras and the encoder worker stall for up to seconds.
 """
 
 from __future__ import annotations
@@ -96,12 +102,12 @@ class Graph:
     def __init__(self, domain_id: int) -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.executors import SingleThreadedExecutor
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.probe = rclpy.create_node("node_test_probe", context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.probe)
         self.nodes: list[Any] = []
         self.received: dict[str, list[tuple[float, Any]]] = defaultdict(list)  # topic -> [(monotonic s, msg)]

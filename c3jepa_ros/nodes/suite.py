@@ -1,7 +1,11 @@
-"""``c3jepa run``: encoder_node and mpc_node in one process (one executor, two threads).
+"""``c3jepa run``: encoder_node and mpc_node in one process, on one single-threaded executor.
 
 For a vehicle computer where one process is simpler to supervise than two; the nodes are
-the same classes ``ros2 run c3jepa_ros encoder_node`` / ``mpc_node`` start.
+the same classes ``ros2 run c3jepa_ros encoder_node`` / ``mpc_node`` start. Both do their
+heavy work (encoding, planning) on their own worker threads, so the executor only converts
+messages and one thread is enough. It is also deliberate: Jazzy's MultiThreadedExecutor
+re-yields tasks still queued in its pool without waiting (ros2/rclpy#1452, fixed upstream by
+#1547) and then spins at full speed holding the GIL, which starved the workers in tests.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from c3jepa_ros.nodes import encoder_node, mpc_node
     from c3jepa_ros.nodes.spin import params_dir
@@ -32,7 +36,7 @@ def main(args: argparse.Namespace) -> int:
     nodes = [encoder_node._make_node({"checkpoint": args.encoder_checkpoint})]
     if not args.no_mpc:
         nodes.append(mpc_node._make_node({"checkpoint": args.predictor_checkpoint}))
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = SingleThreadedExecutor()
     for node in nodes:
         executor.add_node(node)
     try:
