@@ -63,6 +63,19 @@ def test_teacher_forced_first_step_equals_rollout_and_cache_equals_no_cache():
     assert not torch.allclose(cached[:, 0, -1], cached[:, 1, -1], atol=1e-3)  # controls matter
 
 
+@pytest.mark.parametrize("history", [1, 2, 4])
+def test_cached_rollout_with_shared_prefix_matches_no_cache(history):
+    # The decode attends the common history prefix once per batch element (no prefix at H=1).
+    m = _perturbed(SMALL)
+    s, c = _window()
+    fut = torch.rand(2, 5, 12, 18) * 2 - 1
+    hist_s, hist_c = s[:, 4 - history:4], c[:, 4 - history:4]
+    cached = m.rollout(hist_s, hist_c, fut)
+    assert torch.allclose(cached, m.rollout(hist_s, hist_c, fut, use_cache=False), atol=1e-4)
+    one = m.rollout(hist_s[1:], hist_c[1:], fut[1:, 3:4])  # a candidate alone = the same candidate in a batch
+    assert torch.allclose(one[0, 0], cached[1, 3], atol=1e-5)
+
+
 def test_long_rollout_reanchors_and_matches_no_cache():
     m = _perturbed(SMALL)
     s, c = _window()
@@ -261,6 +274,10 @@ def test_bench_predictor_reports_latency_flops_and_memory():
     assert r4["gflop"] > 1.5 * r2["gflop"] > 0  # FLOPs counted, growing with the candidates
     assert 0 < r4["fraction_of_matmul_rate"] < 5 and r4["states_per_s"] > 0
     assert res["peak_rss_mb"] > 0 and res["forward_batch1_ms"]["median"] > 0
+    # weights plus what the largest rollout touched; the 4-candidate rollout's KV cache alone is
+    # far below a megabyte, so the total stays near the weights but never under them
+    assert res["model_mb"] > 0 and res["predictor_peak_mb"] >= res["model_mb"]
+    assert set(res["rss_rise_mb"]) == {"forward", "rollout_4"}
 
 
 def test_short_history_keeps_anchor_position():

@@ -4,19 +4,24 @@ Measures (medians over ``--reps`` timed calls after warm-up): parameter count; b
 teacher-forced forward over a full window; KV-cache rollout latency for 16/64/256
 candidates x ``future`` steps from one history; predicted states per second; the rollout's
 FLOP rate (FLOPs counted by ``torch.utils.flop_counter``) as a fraction of the dense fp32
-matmul rate measured in the same run; peak memory (RSS high-water mark and tracemalloc on
-CPU, ``torch.cuda.max_memory_allocated`` on GPU). The 1-minute load average is recorded
-because the CPU is shared.
+matmul rate measured in the same run; peak memory of the predictor (its weights plus the
+largest rise of the process's resident set over a forward and the largest rollout, read from
+the kernel's VmHWM after resetting it through /proc/self/clear_refs, on Linux CPU;
+``torch.cuda.max_memory_allocated`` on GPU). Timed calls run with nothing traced: Python
+allocation tracing (tracemalloc) slows every op and, not seeing torch's allocator, measured the
+wrong thing. The 1-minute load average is recorded because the CPU is shared.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import ctypes.util
 import json
 import os
+import re
 import resource
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -58,6 +63,38 @@ def count_flops(fn) -> int:
     return int(fc.get_total_flops())
 
 
+def _status_mb(field: str) -> float:
+    m = re.search(rf"^{field}:\s+(\d+) kB", Path("/proc/self/status").read_text(), re.M)
+    if m is None:
+        raise OSError(f"{field} not in /proc/self/status")
+    return int(m.group(1)) / 1024
+
+
+def rss_rise_mb(fn) -> float | None:
+    """Largest rise of the resident set while ``fn`` runs, in MiB (Linux; None elsewhere).
+
+    First hands the allocator's free pages back to the kernel (glibc ``malloc_trim``), so memory
+    that ``fn`` reuses from earlier calls is counted again when touched; then resets the kernel's
+    high-water mark (``5`` into /proc/self/clear_refs), runs ``fn`` and reads VmHWM back, so
+    allocations made and freed inside ``fn`` count at their peak."""
+    try:
+        ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass  # not glibc: the rise may undercount reused memory
+    try:
+        before = _status_mb("VmRSS")
+        Path("/proc/self/clear_refs").write_text("5")
+        fn()
+        return max(0.0, _status_mb("VmHWM") - before)
+    except OSError:
+        return None
+
+
+def model_mb(model: torch.nn.Module) -> float:
+    tensors = list(model.parameters()) + list(model.buffers())
+    return sum(t.numel() * t.element_size() for t in tensors) / 2 ** 20
+
+
 def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16, 64, 256)) -> dict:
     model = model.to(device).eval()
     c = model.config
@@ -79,7 +116,6 @@ def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16
 
     ts = timed(forward, reps, device)
     res["forward_batch1_ms"] = {"median": 1e3 * float(np.median(ts)), "p95": 1e3 * float(np.percentile(ts, 95))}
-    tracemalloc.start()
     rows = []
     for n in candidates:
         fut = (torch.rand(1, n, F, 18, generator=g) * 2 - 1).to(device)
@@ -91,11 +127,19 @@ def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16
                      "states_per_s": n * F / med, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
                      "fraction_of_matmul_rate": flops / med / rate})
     res["rollout"] = rows
-    res["tracemalloc_peak_mb"] = tracemalloc.get_traced_memory()[1] / 2 ** 20
-    tracemalloc.stop()
+    res["model_mb"] = model_mb(model)
+    if device.type == "cpu":
+        n64 = min(candidates, key=lambda n: abs(n - 64))
+        fut = (torch.rand(1, n64, F, 18, generator=g) * 2 - 1).to(device)
+        rise = {"forward": rss_rise_mb(forward),
+                f"rollout_{n64}": rss_rise_mb(lambda: model.rollout(states[:, :H], ctrl[:, :H], fut))}
+        res["rss_rise_mb"] = rise
+        if None not in rise.values():
+            res["predictor_peak_mb"] = res["model_mb"] + max(rise.values())
     res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if device.type == "cuda":
         res["cuda_max_memory_allocated_mb"] = torch.cuda.max_memory_allocated(device) / 2 ** 20
+        res["predictor_peak_mb"] = res["cuda_max_memory_allocated_mb"]
     return res
 
 

@@ -114,31 +114,53 @@ class AdaLNBlock(nn.Module):
         """Per-frame condition [B, T, W] -> [B, T, 6W]: shift, 1 + scale, gate (x2)."""
         return self.ada(cond) + self._one
 
-    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None,
-                cache: dict[str, Tensor] | None = None, pos: int = 0) -> Tensor:
+    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None, kv_out: Tensor | None = None) -> Tensor:
         """x [B, T*K, W] (K tokens per frame), mod = self.modulation(frame condition) [B, T, 6W].
 
-        The modulation is per frame (computed once for the frame's K tokens). With ``cache``
-        (buffer kv [2, B, h, Lmax, dh]) the new keys and values are written at positions
-        pos..pos+T*K and the queries attend to 0..pos+T*K."""
+        The modulation is per frame (computed once for the frame's K tokens). With ``kv_out``
+        ([2, B, h, T*K, dh]) the keys and values are also written there, for later decode steps."""
         B, L, W = x.shape
         T = mod.shape[1]
         sh1, sc1, g1, sh2, sc2, g2 = mod[:, :, None].chunk(6, dim=-1)  # 6 x [B, T, 1, W]
         h = torch.addcmul(sh1, self.norm1(x).view(B, T, -1, W), sc1).view(B, L, W)
         qkv = self.qkv(h).view(B, L, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4)  # [3, B, h, L, dh]
-        if cache is None:
-            a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=mask)  # [B, h, L, dh]
-        else:  # decode step: a few queries, no mask; plain matmuls beat the CPU flash kernel here
-            cache["kv"][:, :, :, pos:pos + L] = qkv[1:]  # one copy for keys and values
-            k, v = cache["kv"][:, :, :, :pos + L]  # [B, h, pos+L, dh] each
-            att = (qkv[0] * (W // self.heads) ** -0.5) @ k.transpose(-1, -2)  # [B, h, L, pos+L]
-            if mask is not None:
-                att = att.masked_fill(~mask, float("-inf"))
-            a = att.softmax(dim=-1) @ v  # [B, h, L, dh]
+        if kv_out is not None:
+            kv_out.copy_(qkv[1:])
+        a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=mask)  # [B, h, L, dh]
         a = self.drop(self.proj(a.transpose(1, 2).reshape(B, L, W))).view(B, T, -1, W)  # [B, T, K, W]
         x = torch.addcmul(x.view(B, T, -1, W), g1, a)  # [B, T, K, W]
         h = torch.addcmul(sh2, self.norm2(x), sc2).view(B, L, W)
         return torch.addcmul(x, g2, self.mlp(h).view(B, T, -1, W)).view(B, L, W)
+
+    def decode(self, x: Tensor, mod: Tensor, own_kv: Tensor, pos: int, shared_kv: Tensor | None) -> Tensor:
+        """One rollout step for the new frame of every candidate (inference only).
+
+        x [B, N, K, W] new tokens, mod [B, N, 1, 6W] their frame's modulation; ``own_kv``
+        [2, B, h, N, Lo, dh] holds each candidate's own keys/values (this frame's are written
+        at pos..pos+K); ``shared_kv`` [2, B, h, P, dh] holds the history prefix common to all
+        N candidates, attended once per batch element instead of being copied per candidate.
+        The frame attends to the prefix, all earlier frames and itself (frame-causal)."""
+        B, N, K, W = x.shape
+        nh, dh = self.heads, W // self.heads
+        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [B, N, 1, W]
+        h = torch.addcmul(sh1, self.norm1(x), sc1)  # [B, N, K, W]
+        qkv = self.qkv(h).view(B, N, K, 3, nh, dh)
+        own_kv[:, :, :, :, pos:pos + K] = qkv[:, :, :, 1:].permute(3, 0, 4, 1, 2, 5)  # [2, B, h, N, K, dh]
+        q = qkv[:, :, :, 0].permute(0, 3, 1, 2, 4) * dh ** -0.5  # [B, h, N, K, dh], contiguous
+        k, v = own_kv[:, :, :, :, :pos + K]  # [B, h, N, Lt, dh] each
+        att = q @ k.transpose(-1, -2)  # [B, h, N, K, Lt]; plain matmuls beat the CPU flash kernel here
+        if shared_kv is None:
+            a = att.softmax(dim=-1) @ v  # [B, h, N, K, dh]
+        else:
+            P = shared_kv.shape[3]
+            att_shared = (q.view(B, nh, N * K, dh) @ shared_kv[0].transpose(-1, -2)).view(B, nh, N, K, P)
+            att = torch.cat([att_shared, att], dim=-1).softmax(dim=-1)  # [B, h, N, K, P+Lt]
+            a = att[..., P:] @ v  # [B, h, N, K, dh]
+            a += (att[..., :P].reshape(B, nh, N * K, P) @ shared_kv[1]).view_as(a)
+        a = self.proj(a.permute(0, 2, 3, 1, 4).reshape(B, N, K, W))  # [B, N, K, W]
+        x = torch.addcmul(x, g1, a)
+        h = torch.addcmul(sh2, self.norm2(x), sc2)
+        return torch.addcmul(x, g2, self.mlp(h))  # [B, N, K, W]
 
 
 class FinalLayer(nn.Module):
@@ -156,8 +178,13 @@ class FinalLayer(nn.Module):
     def forward(self, x: Tensor, cond: Tensor) -> Tensor:
         """x [B, T*K, W], cond [B, T, W] (per frame) -> [B, T*K, D]."""
         B, L, W = x.shape
-        shift, scale = self.ada(cond)[:, :, None].chunk(2, dim=-1)  # [B, T, 1, W] each
-        return self.out((self.norm(x).view(B, cond.shape[1], -1, W) * (1 + scale) + shift).view(B, L, W))
+        T = cond.shape[1]
+        return self.modulated(x.view(B, T, -1, W), self.ada(cond)[:, :, None]).view(B, L, -1)
+
+    def modulated(self, x: Tensor, mod: Tensor) -> Tensor:
+        """x [..., K, W], mod = ada(cond) [..., 1, 2W] (shift, scale) -> [..., K, D]."""
+        shift, scale = mod.chunk(2, dim=-1)
+        return self.out(torch.addcmul(shift, self.norm(x), 1 + scale))
 
 
 class ControlPredictor(nn.Module):
@@ -306,32 +333,33 @@ class ControlPredictor(nn.Module):
                 seq = torch.cat([seq, nxt[:, None]], dim=1)
             return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
         c = self.config
-        L = (H + Fh - 1) * K  # cached tokens: frames 0..H+F-2
         dh = c.width // c.heads
-        caches = [{"kv": hist.new_empty(2, M, c.heads, L, dh)} for _ in self.blocks]
-        P = (H - 1) * K
-        if H > 1:  # shared prefix: computed once per batch element, then copied to the candidates
+        shared = [None] * len(self.blocks)  # per block [2, B, h, P, dh]: the common history prefix
+        if H > 1:  # computed once per batch element, attended by every candidate without a copy
             x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
             frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
             mask = frame[:, None] >= frame[None, :]
-            pre = [{"kv": hist.new_empty(2, B, c.heads, P, dh)} for _ in self.blocks]
-            for blk, pc, cc in zip(self.blocks, pre, caches):
-                x = blk(x, blk.modulation(cond), mask, cache=pc, pos=0)
-                # broadcast copy into each candidate's slot, no temporary
-                cc["kv"].view(2, B, N, *cc["kv"].shape[2:])[:, :, :, :, :P] = pc["kv"][:, :, None]
-        # The plan's controls are known up front: embed them and compute every block's
-        # modulation for all steps in one batched call each.
-        cond = self.ctrl_mlp(fut.reshape(M, Fh, -1))  # [M, F, W]
-        mods = [blk.modulation(cond) for blk in self.blocks]  # depth x [M, F, 6W]
-        cur = last  # [M, K, D] normalised state of frame H-1+j
+            for i, blk in enumerate(self.blocks):
+                shared[i] = hist.new_empty(2, B, c.heads, (H - 1) * K, dh)
+                x = blk(x, blk.modulation(cond), mask, kv_out=shared[i])
+        own = [hist.new_empty(2, B, c.heads, N, Fh * K, dh) for _ in self.blocks]  # frames H-1..H+F-2
+        # The plan's controls are known up front: one GEMM gives every block's (and the head's)
+        # modulation for all steps, [B, N, F, depth*6W + 2W].
+        cond = self.ctrl_mlp(fut)  # [B, N, F, W]
+        weight = torch.cat([blk.ada[1].weight for blk in self.blocks] + [self.final.ada[1].weight])
+        bias = torch.cat([blk.ada[1].bias + blk._one for blk in self.blocks] + [self.final.ada[1].bias])
+        mods = F.linear(F.silu(cond), weight, bias)
+        block_mods = mods[..., :-2 * c.width].chunk(len(self.blocks), dim=-1)  # depth x [B, N, F, 6W]
+        head_mod = mods[..., -2 * c.width:]  # [B, N, F, 2W]
+        cur = last.view(B, N, K, D)  # normalised state of frame H-1+j
         for j in range(Fh):
             t = off + H - 1 + j
-            x = (self.in_proj(cur) + self.type_emb + self.time_emb[t]).view(M, K, -1)  # [M, K, W]
-            for blk, mod, cc in zip(self.blocks, mods, caches):
-                x = blk(x, mod[:, j:j + 1], None, cache=cc, pos=P + j * K)
-            cur = cur + self.final(x, cond[:, j:j + 1]).view(M, K, D)
+            x = self.in_proj(cur) + self.type_emb + self.time_emb[t]  # [B, N, K, W]
+            for blk, mod, kv, sh in zip(self.blocks, block_mods, own, shared):
+                x = blk.decode(x, mod[:, :, j:j + 1], kv, j * K, sh)
+            cur = cur + self.final.modulated(x, head_mod[:, :, j:j + 1])  # [B, N, K, D]
             preds.append(cur)
-        return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
+        return self.denormalize(torch.stack(preds, 2))  # [B, N, F, K, D]
 
 
 def predictor_loss(model: ControlPredictor, pred: Tensor, target: Tensor,
