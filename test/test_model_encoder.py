@@ -72,6 +72,16 @@ def test_small_backbone_shapes_frozen_and_resize(backbone):
         backbone(torch.rand(2, 96, 96, 3))
 
 
+def test_small_backbone_stride_follows_the_trunk_depth():
+    from c3jepa_ros.model.backbone import SmallBackbone
+
+    fine = SmallBackbone({"widths": [32, 64]})  # two stride-2 convs: 4-px patches
+    assert fine.stride == 4 and fine.grid == (24, 24)
+    assert fine(torch.rand(1, 3, 96, 96)).shape == (1, 576, 64)
+    with pytest.raises(ValueError, match="multiple of 8"):
+        SmallBackbone({"input_size": [100, 96]})
+
+
 def test_dinov3_offline_from_local_dir(tmp_path):
     from transformers import DINOv3ViTConfig, DINOv3ViTModel
 

@@ -265,3 +265,28 @@ def test_release_and_feature_overrides_replace_the_config_paths(data, tmp_path):
     assert run_train(cfg, features=data / "feats", release=data / "release") == 0
     meta = json.loads((tmp_path / "run" / "encoder.json").read_text())
     assert meta["train"]["release"] == str(data / "release")
+
+
+def test_eval_anchors_scores_the_release_anchors_per_grid(tmp_path, sample_bag, monkeypatch):
+    from c3jepa_ros.data.manifest import Manifest, RecordEntry, save_manifest
+    from c3jepa_ros.data.recording import load_recording
+    from c3jepa_ros.eval.anchors import score_grids
+
+    monkeypatch.setenv("C3JEPA_CACHE", str(tmp_path / "cache"))
+    release = tmp_path / "release"
+    (release / "recordings").mkdir(parents=True)
+    sample_bag(duration_s=2.0, size=(48, 48)).rename(release / "recordings" / "r0")
+    entry = RecordEntry(id="r0", path="recordings/r0", behaviour="pick", family="teleoperation", duration_s=2.0,
+                        seed=5, cameras=[], split="test")
+    save_manifest(Manifest(seed=0, state_dt=0.25, cameras=["front", "right", "bottom", "rear"], image_size=[48, 48],
+                           recordings=[entry]), release / "manifest.json")
+    res = score_grids(release, "test", [12, 6])
+    assert res["recordings"] == 1 and set(res["grids"]) == {"12x12", "6x6"}
+    assert res["grids"]["6x6"]["patch_px"] == [8.0, 8.0]
+    rec = load_recording(release / "recordings" / "r0")
+    direct = eval_encoder.Acc()
+    eval_encoder.anchor_reference(rec.masks, rec.mask_present & rec.present, 5, (12, 12), direct)
+    assert res["grids"]["12x12"]["target_anchor_group_dice"] == direct.result()["target_anchor_group_dice"]
+    assert 0.0 < res["grids"]["6x6"]["target_anchor_group_dice"] <= 1.0
+    with pytest.raises(RuntimeError, match="no 'train' recordings"):
+        score_grids(release, "train", [12])

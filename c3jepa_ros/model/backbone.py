@@ -65,7 +65,8 @@ class ResBlock(nn.Module):
 
 
 class SmallConvNet(nn.Module):
-    """Stride-8 CNN trunk: 3 strided 3x3 convs, residual blocks at 1/8, 1x1 to d_p."""
+    """CNN trunk: one strided 3x3 conv per width (3 by default: stride 8), residual blocks at
+    the output stride, 1x1 to d_p."""
 
     def __init__(self, feature_dim: int = 64, widths: list[int] | tuple = (32, 64, 96), res_blocks: int = 2) -> None:
         super().__init__()
@@ -79,19 +80,19 @@ class SmallConvNet(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.net(images * 2.0 - 1.0)  # [B, d_p, H/8, W/8]
+        return self.net(images * 2.0 - 1.0)  # [B, d_p, H/stride, W/stride]
 
 
 class SmallBackbone(FrozenBackbone):
     """The built-in small backbone; see ``c3jepa_ros.train.backbone`` for how it is trained."""
-
-    stride = 8
 
     def __init__(self, config: dict | None = None, backbone_id: str = "small-untrained") -> None:
         super().__init__()
         cfg = {**SMALL_DEFAULTS, **(config or {})}
         self.config = cfg
         self.input_size = (int(cfg["input_size"][0]), int(cfg["input_size"][1]))
+        # One stride-2 conv per width: widths [32, 64] give a 24x24 grid at 96 px (4-px patches).
+        self.stride = 2 ** len(cfg["widths"])
         if self.input_size[0] % self.stride or self.input_size[1] % self.stride:
             raise ValueError(f"small backbone input_size {self.input_size} must be a multiple of {self.stride}")
         self.trunk = SmallConvNet(cfg["feature_dim"], cfg["widths"], cfg["res_blocks"])

@@ -45,15 +45,19 @@ DEFAULTS: dict = {
 
 
 class PixelDecoder(nn.Module):
-    """Feature map [B, d_p, h, w] -> image [B, 3, 8h, 8w] by three x2 upsampling stages."""
+    """Feature map [B, d_p, h, w] -> image [B, 3, s*h, s*w] by log2(s) x2 upsampling stages
+    (s = the trunk's stride: three stages for the default stride 8)."""
 
-    def __init__(self, feature_dim: int) -> None:
+    def __init__(self, feature_dim: int, stride: int = 8) -> None:
         super().__init__()
-        chans = [feature_dim, 64, 32, 16]
+        stages = int(stride).bit_length() - 1
+        if stages < 1 or 2 ** stages != stride:
+            raise ValueError(f"pixel decoder needs a power-of-two stride >= 2, got {stride}")
+        chans = [64, 32, 16, 16, 16][:stages + 1]  # the default stride 8 keeps 64 -> 32 -> 16 -> 16
         layers: list[nn.Module] = [nn.Conv2d(feature_dim, 64, 3, padding=1), nn.GELU()]
-        for c_in, c_out in zip(chans[1:], chans[2:] + [16]):
+        for c_in, c_out in zip(chans[:-1], chans[1:]):
             layers += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(c_in, c_out, 3, padding=1), nn.GELU()]
-        layers += [nn.Conv2d(16, 3, 3, padding=1)]
+        layers += [nn.Conv2d(chans[-1], 3, 3, padding=1)]
         self.net = nn.Sequential(*layers)
 
     def forward(self, fmap: torch.Tensor) -> torch.Tensor:
@@ -173,7 +177,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"pretraining on {len(images)} train frames of {images.shape[1:3]}"
           + (f", weak-anchor head weight {anchor_weight}" if anchor_weight > 0 else ""))
     backbone = SmallBackbone(cfg["model"])
-    decoder = PixelDecoder(backbone.feature_dim)
+    decoder = PixelDecoder(backbone.feature_dim, backbone.stride)
     params = list(backbone.trunk.parameters()) + list(decoder.parameters())
     if anchor_weight > 0:
         anchor_head = nn.Conv2d(backbone.feature_dim, NUM_LABELS, 1)  # training-only, not shipped
@@ -189,7 +193,7 @@ def main(args: argparse.Namespace) -> int:
         x = backbone.resize(torch.from_numpy(images[idx]).permute(0, 3, 1, 2).float() / 255.0)  # [B, 3, H, W]
         flip = torch.rand(x.shape[0]) < 0.5  # [B] horizontal flip augmentation
         x = torch.where(flip[:, None, None, None], x.flip(-1), x)
-        xc, m = corrupt(x, cfg["mask_ratio"], cfg["noise_std"])
+        xc, m = corrupt(x, cfg["mask_ratio"], cfg["noise_std"], block=backbone.stride)  # one block per patch
         fmap = backbone.trunk(xc)  # [B, d_p, h, w]
         recon = decoder(fmap)
         err = (recon - x).square().mean(dim=1, keepdim=True)  # [B, 1, H, W]
