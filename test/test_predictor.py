@@ -64,8 +64,8 @@ def test_teacher_forced_first_step_equals_rollout_and_cache_equals_no_cache():
 
 
 @pytest.mark.parametrize("history", [1, 2, 4])
-def test_cached_rollout_with_shared_prefix_matches_no_cache(history):
-    # The decode attends the common history prefix once per batch element (no prefix at H=1).
+def test_cached_rollout_with_broadcast_prefix_matches_no_cache(history):
+    # The history prefix is computed once and broadcast into every candidate's cache (none at H=1).
     m = _perturbed(SMALL)
     s, c = _window()
     fut = torch.rand(2, 5, 12, 18) * 2 - 1

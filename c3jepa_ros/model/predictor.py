@@ -132,31 +132,23 @@ class AdaLNBlock(nn.Module):
         h = torch.addcmul(sh2, self.norm2(x), sc2).view(B, L, W)
         return torch.addcmul(x, g2, self.mlp(h).view(B, T, -1, W)).view(B, L, W)
 
-    def decode(self, x: Tensor, mod: Tensor, own_kv: Tensor, pos: int, shared_kv: Tensor | None) -> Tensor:
+    def decode(self, x: Tensor, mod: Tensor, kv: Tensor, pos: int) -> Tensor:
         """One rollout step for the new frame of every candidate (inference only).
 
-        x [B, N, K, W] new tokens, mod [B, N, 1, 6W] their frame's modulation; ``own_kv``
-        [2, B, h, N, Lo, dh] holds each candidate's own keys/values (this frame's are written
-        at pos..pos+K); ``shared_kv`` [2, B, h, P, dh] holds the history prefix common to all
-        N candidates, attended once per batch element instead of being copied per candidate.
-        The frame attends to the prefix, all earlier frames and itself (frame-causal)."""
+        x [B, N, K, W] new tokens, mod [B, N, 1, 6W] their frame's modulation; ``kv``
+        [2, B, h, N, L, dh] holds each candidate's keys/values (history prefix first, then its
+        own frames); this frame's are written at pos..pos+K and the frame attends to 0..pos+K
+        (everything earlier and itself: frame-causal)."""
         B, N, K, W = x.shape
         nh, dh = self.heads, W // self.heads
         sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [B, N, 1, W]
         h = torch.addcmul(sh1, self.norm1(x), sc1)  # [B, N, K, W]
         qkv = self.qkv(h).view(B, N, K, 3, nh, dh)
-        own_kv[:, :, :, :, pos:pos + K] = qkv[:, :, :, 1:].permute(3, 0, 4, 1, 2, 5)  # [2, B, h, N, K, dh]
+        kv[:, :, :, :, pos:pos + K] = qkv[:, :, :, 1:].permute(3, 0, 4, 1, 2, 5)  # [2, B, h, N, K, dh]
         q = qkv[:, :, :, 0].permute(0, 3, 1, 2, 4) * dh ** -0.5  # [B, h, N, K, dh], contiguous
-        k, v = own_kv[:, :, :, :, :pos + K]  # [B, h, N, Lt, dh] each
-        att = q @ k.transpose(-1, -2)  # [B, h, N, K, Lt]; plain matmuls beat the CPU flash kernel here
-        if shared_kv is None:
-            a = att.softmax(dim=-1) @ v  # [B, h, N, K, dh]
-        else:
-            P = shared_kv.shape[3]
-            att_shared = (q.view(B, nh, N * K, dh) @ shared_kv[0].transpose(-1, -2)).view(B, nh, N, K, P)
-            att = torch.cat([att_shared, att], dim=-1).softmax(dim=-1)  # [B, h, N, K, P+Lt]
-            a = att[..., P:] @ v  # [B, h, N, K, dh]
-            a += (att[..., :P].reshape(B, nh, N * K, P) @ shared_kv[1]).view_as(a)
+        k, v = kv[:, :, :, :, :pos + K]  # [B, h, N, Lt, dh] each
+        # plain matmuls beat the CPU flash kernel at these sizes (a few queries, <= 80 keys)
+        a = (q @ k.transpose(-1, -2)).softmax(dim=-1) @ v  # [B, h, N, K, dh]
         a = self.proj(a.permute(0, 2, 3, 1, 4).reshape(B, N, K, W))  # [B, N, K, W]
         x = torch.addcmul(x, g1, a)
         h = torch.addcmul(sh2, self.norm2(x), sc2)
@@ -316,7 +308,6 @@ class ControlPredictor(nn.Module):
         M = B * N
         off = self.config.history - H  # a shorter history keeps the anchor at its trained position
         hist_norm = self.normalize(hist)  # [B, H, K, D]
-        last = hist_norm[:, -1].repeat_interleave(N, 0)  # [M, K, D]
         preds = []
         if not use_cache:
             seq = hist_norm.repeat_interleave(N, 0)  # [M, H, K, D]
@@ -334,15 +325,16 @@ class ControlPredictor(nn.Module):
             return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
         c = self.config
         dh = c.width // c.heads
-        shared = [None] * len(self.blocks)  # per block [2, B, h, P, dh]: the common history prefix
-        if H > 1:  # computed once per batch element, attended by every candidate without a copy
+        P = (H - 1) * K  # history prefix tokens, the same for every candidate
+        kvs = [hist.new_empty(2, B, c.heads, N, P + Fh * K, dh) for _ in self.blocks]  # frames 0..H+F-2
+        if H > 1:  # the prefix is computed once per batch element, then broadcast to the candidates
             x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
             frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
             mask = frame[:, None] >= frame[None, :]
-            for i, blk in enumerate(self.blocks):
-                shared[i] = hist.new_empty(2, B, c.heads, (H - 1) * K, dh)
-                x = blk(x, blk.modulation(cond), mask, kv_out=shared[i])
-        own = [hist.new_empty(2, B, c.heads, N, Fh * K, dh) for _ in self.blocks]  # frames H-1..H+F-2
+            prefix_kv = hist.new_empty(2, B, c.heads, P, dh)
+            for blk, kv in zip(self.blocks, kvs):
+                x = blk(x, blk.modulation(cond), mask, kv_out=prefix_kv)
+                kv[:, :, :, :, :P] = prefix_kv[:, :, :, None]  # [2, B, h, N, P, dh]
         # The plan's controls are known up front: one GEMM gives every block's (and the head's)
         # modulation for all steps, [B, N, F, depth*6W + 2W].
         cond = self.ctrl_mlp(fut)  # [B, N, F, W]
@@ -351,12 +343,12 @@ class ControlPredictor(nn.Module):
         mods = F.linear(F.silu(cond), weight, bias)
         block_mods = mods[..., :-2 * c.width].chunk(len(self.blocks), dim=-1)  # depth x [B, N, F, 6W]
         head_mod = mods[..., -2 * c.width:]  # [B, N, F, 2W]
-        cur = last.view(B, N, K, D)  # normalised state of frame H-1+j
+        cur = hist_norm[:, -1, None].expand(B, N, K, D)  # normalised state of frame H-1+j
         for j in range(Fh):
             t = off + H - 1 + j
             x = self.in_proj(cur) + self.type_emb + self.time_emb[t]  # [B, N, K, W]
-            for blk, mod, kv, sh in zip(self.blocks, block_mods, own, shared):
-                x = blk.decode(x, mod[:, :, j:j + 1], kv, j * K, sh)
+            for blk, mod, kv in zip(self.blocks, block_mods, kvs):
+                x = blk.decode(x, mod[:, :, j:j + 1], kv, P + j * K)
             cur = cur + self.final.modulated(x, head_mod[:, :, j:j + 1])  # [B, N, K, D]
             preds.append(cur)
         return self.denormalize(torch.stack(preds, 2))  # [B, N, F, K, D]
