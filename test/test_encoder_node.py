@@ -215,3 +215,47 @@ def test_cli_process_publishes_states(ros_env, encoder_ckpt, tmp_path):
         graph.close()
         rc = interrupt(proc)
     assert rc == 0, log_path.read_text()
+
+
+def test_suite_process_runs_encoder_and_mpc_in_one_process(ros_env, encoder_ckpt, tmp_path):
+    """``c3jepa run`` (both nodes on one single-threaded executor): states flow from the camera
+    topics, the MPC node in the same process receives them, both report in /diagnostics."""
+    from conftest import ros_subprocess_env
+
+    from c3jepa_msgs.msg import OcpdState
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    from node_helpers import make_predictor_checkpoint
+
+    pred_stem, _ = make_predictor_checkpoint(tmp_path, encoder_ckpt[1])
+    domain = DOMAIN_ID + 2
+    env = ros_subprocess_env({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    log_path = tmp_path / "suite.log"
+    with open(log_path, "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", "run", "--encoder-checkpoint",
+                                 str(encoder_ckpt[0]), "--predictor-checkpoint", str(pred_stem)],
+                                env=env, stdout=log, stderr=subprocess.STDOUT)
+    graph = Graph(domain)
+    try:
+        graph.subscribe(OcpdState, "/ocpd/state")
+        graph.subscribe(DiagnosticArray, "/diagnostics")
+        graph.cam_pubs = {c: graph.publisher(Image, f"/rov/camera/{c}/image_raw", qos_profile_sensor_data)
+                          for c in CAMERAS}
+        graph.wait_for(lambda: all(p.get_subscription_count() for p in graph.cam_pubs.values())
+                       or proc.poll() is not None, 30.0, "the suite's camera subscriptions")
+        assert proc.poll() is None, log_path.read_text()
+        publish_cameras(graph, 2.0)
+        graph.wait_for(lambda: len(graph.msgs("/ocpd/state")) >= 4, 3.0, "states from the suite")
+        # the MPC node in the same process hears the encoder's states
+        heard = lambda: [s for s in diag_statuses(graph.msgs("/diagnostics"), "mpc ranking")  # noqa: E731
+                         if "no /ocpd/state received yet" not in s.message]
+        graph.wait_for(heard, 5.0, "MPC diagnostics after the first state")
+        assert diag_values(heard()[-1])["encoder_model_id"] == encoder_ckpt[1]
+        assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
+        assert diag_statuses(graph.msgs("/diagnostics"), "ocpd encoder")
+    finally:
+        graph.close()
+        rc = interrupt(proc)
+    assert rc == 0, log_path.read_text()
