@@ -4,10 +4,11 @@ Measures (medians over ``--reps`` timed calls after warm-up): parameter count; b
 teacher-forced forward over a full window; KV-cache rollout latency for 16/64/256
 candidates x ``future`` steps from one history; predicted states per second; the rollout's
 FLOP rate (FLOPs counted by ``torch.utils.flop_counter``) as a fraction of the dense fp32
-matmul rate measured in the same run; peak memory of the predictor (its weights plus the
-largest rise of the process's resident set over a forward and the largest rollout, read from
-the kernel's VmHWM after resetting it through /proc/self/clear_refs, on Linux CPU;
-``torch.cuda.max_memory_allocated`` on GPU). Timed calls run with nothing traced: Python
+matmul rate measured in the same run; peak memory of the predictor: its weights plus the
+largest rise of the process's resident set over a forward and the 64-candidate rollout (the
+issue's size; the KV cache grows with the candidates), read from the kernel's VmHWM after
+resetting it through /proc/self/clear_refs, on Linux CPU; ``torch.cuda.max_memory_allocated``
+over the whole run on GPU. Timed calls run with nothing traced: Python
 allocation tracing (tracemalloc) slows every op and, not seeing torch's allocator, measured the
 wrong thing. The 1-minute load average is recorded because the CPU is shared.
 """
