@@ -8,7 +8,7 @@ the node through the CLI as a separate process.
 
 from __future__ import annotations
 
-import signal
+import contextlib
 import subprocess
 import sys
 import time
@@ -185,67 +185,60 @@ def test_all_cameras_silent_is_an_error(graph, encoder):
     assert len(graph.msgs("/ocpd/state", since)) >= 2
 
 
-def test_cli_process_publishes_states(ros_env, encoder_ckpt, tmp_path):
-    """The real entry point (python -m c3jepa_ros.cli encoder-node) on its own domain; SIGINT exits 0."""
+@contextlib.contextmanager
+def cli_process_with_cameras(cli_args: list[str], domain: int, log_path, topics: dict):
+    """Start ``python -m c3jepa_ros.cli *cli_args`` on its own domain, a probe Graph subscribed to
+    ``topics`` ({topic: type}) with the four camera publishers, and wait until the process has
+    subscribed to every camera. Yields the graph; on exit SIGINT must end the process with 0."""
     from conftest import ros_subprocess_env
 
-    from c3jepa_msgs.msg import OcpdState
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
-    domain = DOMAIN_ID + 1
     env = ros_subprocess_env({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
-    log_path = tmp_path / "encoder_node.log"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", "encoder-node", "--checkpoint",
-                                 str(encoder_ckpt[0]), "--ros-args", "-p", "torch_threads:=1"],
+        proc = subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", *cli_args],
                                 env=env, stdout=log, stderr=subprocess.STDOUT)
     graph = Graph(domain)
     try:
-        graph.subscribe(OcpdState, "/ocpd/state")
+        for topic, msg_type in topics.items():
+            graph.subscribe(msg_type, topic)
         graph.cam_pubs = {c: graph.publisher(Image, f"/rov/camera/{c}/image_raw", qos_profile_sensor_data)
                           for c in CAMERAS}
         graph.wait_for(lambda: all(p.get_subscription_count() for p in graph.cam_pubs.values())
-                       or proc.poll() is not None, 30.0, "the node's camera subscriptions")
+                       or proc.poll() is not None, 30.0, "the process's camera subscriptions")
         assert proc.poll() is None, log_path.read_text()
-        publish_cameras(graph, 1.5)
-        graph.wait_for(lambda: len(graph.msgs("/ocpd/state")) >= 2, 3.0, "states from the process")
-        assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
+        yield graph
     finally:
         graph.close()
         rc = interrupt(proc)
     assert rc == 0, log_path.read_text()
 
 
+def test_cli_process_publishes_states(ros_env, encoder_ckpt, tmp_path):
+    """The real entry point (python -m c3jepa_ros.cli encoder-node) on its own domain; SIGINT exits 0."""
+    from c3jepa_msgs.msg import OcpdState
+
+    args = ["encoder-node", "--checkpoint", str(encoder_ckpt[0]), "--ros-args", "-p", "torch_threads:=1"]
+    with cli_process_with_cameras(args, DOMAIN_ID + 1, tmp_path / "encoder_node.log",
+                                  {"/ocpd/state": OcpdState}) as graph:
+        publish_cameras(graph, 1.5)
+        graph.wait_for(lambda: len(graph.msgs("/ocpd/state")) >= 2, 3.0, "states from the process")
+        assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
+
+
 def test_suite_process_runs_encoder_and_mpc_in_one_process(ros_env, encoder_ckpt, tmp_path):
     """``c3jepa run`` (both nodes on one single-threaded executor): states flow from the camera
     topics, the MPC node in the same process receives them, both report in /diagnostics."""
-    from conftest import ros_subprocess_env
-
     from c3jepa_msgs.msg import OcpdState
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import Image
 
     from node_helpers import make_predictor_checkpoint
 
     pred_stem, _ = make_predictor_checkpoint(tmp_path, encoder_ckpt[1])
-    domain = DOMAIN_ID + 2
-    env = ros_subprocess_env({"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
-    log_path = tmp_path / "suite.log"
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "c3jepa_ros.cli", "run", "--encoder-checkpoint",
-                                 str(encoder_ckpt[0]), "--predictor-checkpoint", str(pred_stem)],
-                                env=env, stdout=log, stderr=subprocess.STDOUT)
-    graph = Graph(domain)
-    try:
-        graph.subscribe(OcpdState, "/ocpd/state")
-        graph.subscribe(DiagnosticArray, "/diagnostics")
-        graph.cam_pubs = {c: graph.publisher(Image, f"/rov/camera/{c}/image_raw", qos_profile_sensor_data)
-                          for c in CAMERAS}
-        graph.wait_for(lambda: all(p.get_subscription_count() for p in graph.cam_pubs.values())
-                       or proc.poll() is not None, 30.0, "the suite's camera subscriptions")
-        assert proc.poll() is None, log_path.read_text()
+    args = ["run", "--encoder-checkpoint", str(encoder_ckpt[0]), "--predictor-checkpoint", str(pred_stem)]
+    with cli_process_with_cameras(args, DOMAIN_ID + 2, tmp_path / "suite.log",
+                                  {"/ocpd/state": OcpdState, "/diagnostics": DiagnosticArray}) as graph:
         publish_cameras(graph, 2.0)
         graph.wait_for(lambda: len(graph.msgs("/ocpd/state")) >= 4, 3.0, "states from the suite")
         # the MPC node in the same process hears the encoder's states
@@ -255,7 +248,3 @@ def test_suite_process_runs_encoder_and_mpc_in_one_process(ros_env, encoder_ckpt
         assert diag_values(heard()[-1])["encoder_model_id"] == encoder_ckpt[1]
         assert graph.msgs("/ocpd/state")[-1].model_id == encoder_ckpt[1]
         assert diag_statuses(graph.msgs("/diagnostics"), "ocpd encoder")
-    finally:
-        graph.close()
-        rc = interrupt(proc)
-    assert rc == 0, log_path.read_text()
