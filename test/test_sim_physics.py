@@ -105,3 +105,33 @@ def test_commands_clipped_and_checked():
         world.apply(np.zeros(12))
     with pytest.raises(ValueError, match="non-finite"):
         world.apply(np.full(N_CONTROLS, np.nan))
+
+
+def test_pulse_excitation_holds_open_loop_pulses_on_the_state_grid():
+    from c3jepa_ros.sim.excitation import STATE_DT
+
+    world = SimWorld(seed=5, render=False)
+    beh = make_behaviour("pulse_excitation", world, 5, 20.0)
+    beh.start()
+    ticks = int(round(STATE_DT / 0.05))
+    cmds, phases, rel = [], [], []
+    for _ in range(int(20.0 / 0.05)):
+        cmd = beh.act()
+        world.apply(cmd)
+        world.step(duration=0.05)
+        cmds.append(cmd)
+        phases.append(beh.phase)
+        p = world.poses()
+        rel.append(p["vehicle"][:3] - p["target"][:3])
+    cmds, rel = np.array(cmds), np.array(rel)  # [N, 18], [N, 3]
+    blocks = cmds[:, :12].reshape(-1, ticks, 12)  # [N / 5, 5, 12]: one block per state step
+    open_loop = np.array([all(p != "return" for p in phases[i * ticks:(i + 1) * ticks]) for i in range(len(blocks))])
+    assert open_loop.mean() > 0.7
+    # outside PD returns, every state step holds one command: its zero-order hold is exact
+    assert np.abs(blocks[open_loop] - blocks[open_loop][:, :1]).max() < 1e-12
+    pulse = np.array([p == "pulse" for p in phases])
+    assert 0.2 < pulse.mean() < 0.8
+    strength = np.abs(cmds[:, :12]).max(axis=1)
+    assert strength[pulse].min() > 0.1 and strength[[p == "rest" for p in phases]].max() < 0.1
+    horizontal = np.linalg.norm(rel[:, :2], axis=1)
+    assert horizontal.max() < 5.0 and rel[:, 2].min() > 0.3  # the target stays near, the vehicle above it

@@ -20,7 +20,7 @@ from typing import Any
 
 VERSION = 1
 SPLITS = ("train", "val", "test")
-FAMILIES = ("privileged_automatic", "teleoperation")
+FAMILIES = ("privileged_automatic", "teleoperation", "excitation")  # excitation: open-loop, not in the paper
 ANNOTATIONS = ("privileged_exact", "weak_degraded", "weak_proposal")
 
 

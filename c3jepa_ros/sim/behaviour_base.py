@@ -12,7 +12,8 @@ GRIP_OPEN = np.array([-1.0, 0.0, -1.0, -1.0, -1.0, 0.0])  # retracted, straight,
 
 FAMILIES = {"wander_near_target": "privileged_automatic", "blind_touching": "privileged_automatic",
             "auto_grasp": "privileged_automatic", "teleop_wander": "teleoperation",
-            "gripper_motion": "teleoperation", "interaction": "teleoperation", "grasping": "teleoperation"}
+            "gripper_motion": "teleoperation", "interaction": "teleoperation", "grasping": "teleoperation",
+            "pulse_excitation": "excitation"}
 
 
 class Behaviour:
