@@ -205,27 +205,35 @@ def test_context_variant_initialised_from_short(tmp_path):
     assert torch.equal(long.blocks[0].qkv.weight, short.blocks[0].qkv.weight)
 
 
-def test_load_token_recordings_joins_release_and_caches(tmp_path, sample_bag, monkeypatch):
+def _tiny_release(root, sample_bag, splits=("train", "test", "test"), model_id="encX", cached=2):
+    """A release of short sample bags under ``root``; the first ``cached`` get token caches."""
     from c3jepa_ros.data.manifest import Manifest, RecordEntry, save_manifest
     from c3jepa_ros.data.recording import load_recording
-    from c3jepa_ros.data.token_windows import load_token_recordings
 
-    monkeypatch.setenv("C3JEPA_CACHE", str(tmp_path / "cache"))
-    release, tokens = tmp_path / "release", tmp_path / "tokens"
-    tokens.mkdir()
+    release, tokens = root / "release", root / "tokens"
+    tokens.mkdir(parents=True)
     entries = []
-    for i, split in enumerate(("train", "test", "test")):
+    for i, split in enumerate(splits):
         bag = sample_bag(duration_s=3.0, size=(8, 8))
         (release / "recordings").mkdir(parents=True, exist_ok=True)
         dest = release / "recordings" / f"r{i}"
         bag.rename(dest)
         entries.append(RecordEntry(id=f"r{i}", path=f"recordings/r{i}", behaviour="pick", family="teleoperation",
                                    duration_s=3.0, seed=i, cameras=[], split=split))
-        if i < 2:  # r2 has no token cache: reported, not silently used
+        if i < cached:  # the others have no token cache: reported, not silently used
             T = load_recording(dest).num_states
-            np.savez(tokens / f"r{i}.npz", tokens=np.random.rand(T, 5, 128).astype(np.float32), model_id="encX")
+            np.savez(tokens / f"r{i}.npz", tokens=np.random.rand(T, 5, 128).astype(np.float32), model_id=model_id)
     save_manifest(Manifest(seed=0, state_dt=0.25, cameras=["front", "right", "bottom", "rear"], image_size=[8, 8],
                            recordings=entries), release / "manifest.json")
+    return release, tokens
+
+
+def test_load_token_recordings_joins_release_and_caches(tmp_path, sample_bag, monkeypatch):
+    from c3jepa_ros.data.recording import load_recording
+    from c3jepa_ros.data.token_windows import load_token_recordings
+
+    monkeypatch.setenv("C3JEPA_CACHE", str(tmp_path / "cache"))
+    release, tokens = _tiny_release(tmp_path, sample_bag)
     recs = load_token_recordings(tokens, release, ("train", "test"))
     assert [r.id for r in recs] == ["r0", "r1"] and recs[1].split == "test"
     rec = load_recording(release / "recordings" / "r0")
@@ -241,6 +249,28 @@ def test_load_token_recordings_joins_release_and_caches(tmp_path, sample_bag, mo
              stamps=rec.stamps + 1)
     with pytest.raises(TokenDataError, match="r0: token stamps differ"):
         load_token_recordings(tokens, release, ("train",))
+
+
+def test_extra_sources_join_releases_with_qualified_ids_and_one_encoder(tmp_path, sample_bag, monkeypatch):
+    from c3jepa_ros.train.predictor import DEFAULTS, _recordings
+
+    monkeypatch.setenv("C3JEPA_CACHE", str(tmp_path / "cache"))
+    main_rel, main_tok = _tiny_release(tmp_path / "a", sample_bag, ("train", "val"))
+    more_rel, more_tok = _tiny_release(tmp_path / "b", sample_bag, ("train", "test"))
+    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    cfg["data"].update(tokens_dir=str(main_tok), release_dir=str(main_rel),
+                       extra_sources=[{"tokens_dir": str(more_tok), "release_dir": str(more_rel)}])
+    recs, enc = _recordings(cfg)
+    # train/val only: the extra release's test recording stays out of training
+    assert [r.id for r in recs] == ["r0", "r1", "release/r0"] and enc == "encX"
+    assert [r.split for r in recs] == ["train", "val", "train"]
+    other_rel, other_tok = _tiny_release(tmp_path / "c", sample_bag, ("train",), model_id="encY", cached=1)
+    cfg["data"]["extra_sources"] = [{"tokens_dir": str(other_tok), "release_dir": str(other_rel)}]
+    with pytest.raises(TokenDataError, match="encY"):
+        _recordings(cfg)
+    cfg["data"]["extra_sources"] = [{"tokens_dir": str(other_tok)}]
+    with pytest.raises(TokenDataError, match="release_dir"):
+        _recordings(cfg)
 
 
 @pytest.mark.slow
@@ -261,6 +291,9 @@ def test_training_on_synthetic_system_beats_persistence_and_uses_controls(tmp_pa
     lat = res["rollout_latent_mse"]
     assert lat["recorded_vs_persistence"]["ratio"]["mean"] < 0.8
     assert lat["zeroed_vs_recorded"]["diff"]["lo"] > 0
+    # the synthetic thrusters drive the velocity: zeroing them alone must hurt too
+    assert lat["zeroed_thrusters_vs_recorded"]["diff"]["lo"] > 0
+    assert lat["thruster_effect_terminal"]["mean_sq_shift"] > 0
     assert res["perturbations"]["mean"]["relative_increase"] > 1.0
 
 

@@ -44,7 +44,7 @@ from c3jepa_ros.train import common
 
 DEFAULTS: dict = {
     "model": PredictorConfig().to_dict(),
-    "data": {"tokens_dir": "", "release_dir": "", "encoder_model_id": "", "synthetic": False,
+    "data": {"tokens_dir": "", "release_dir": "", "extra_sources": [], "encoder_model_id": "", "synthetic": False,
              "synthetic_recordings": 24, "synthetic_length": 80, "stride": 1, "val_stride": 4},
     "train": {"epochs": 30, "batch_size": 256, "lr": 5e-4, "weight_decay": 0.05, "cos_weight": 1.0,
               "mask_prob": 1.0, "input_noise": 0.0, "unroll_steps": 0, "unroll_weight": 0.5, "grad_clip": 1.0,
@@ -116,6 +116,17 @@ def _recordings(cfg: dict):
     if not enc:
         raise TokenDataError(f"cannot tell which encoder wrote {d['tokens_dir']}: no model id in the npz files, "
                              f"meta.json or READY; set data.encoder_model_id")
+    for src in d["extra_sources"]:  # more releases, each with its own recording-disjoint splits
+        if not isinstance(src, dict) or not src.get("tokens_dir") or not src.get("release_dir"):
+            raise TokenDataError(f"data.extra_sources entries need tokens_dir and release_dir, got {src!r}")
+        more = load_token_recordings(src["tokens_dir"], src["release_dir"], ("train", "val"))
+        other = {r.encoder_model_id or tokens_encoder_id(src["tokens_dir"]) for r in more}
+        if other != {enc}:
+            raise TokenDataError(f"{src['tokens_dir']} holds tokens of encoder(s) {sorted(other)}, "
+                                 f"the main source's are {enc!r}")
+        for r in more:  # recording ids restart in every release: qualify them with the release's name
+            r.id = f"{Path(src['release_dir']).name}/{r.id}"
+        recs += more
     return recs, enc
 
 
