@@ -42,6 +42,22 @@ def test_probe_sees_control_driven_change_and_loses_it_with_foreign_commands(rec
     assert shuffled["change"]["tokens"]["control_gain_r2"] < gain / 3, shuffled["change"]["tokens"]
 
 
+def test_channel_groups_select_the_commands_the_probe_sees(recs):
+    rec = recs[0]
+    d = change_samples([rec], horizon=5, history=4, stride=7, channels="thrusters")
+    t = list(range(3, rec.num_states - 5, 7))[1]
+    assert d["controls"].shape[1] == 5 * 12
+    np.testing.assert_allclose(d["controls"][1], rec.controls[t:t + 5, :12].ravel())
+    # In the synthetic system only the thrusters move the relative position.
+    thr = run_probe(recs, horizon=8, history=4, stride=2, mlp_epochs=1, channels="thrusters")
+    grip = run_probe(recs, horizon=8, history=4, stride=2, mlp_epochs=1, channels="gripper")
+    assert thr["channels"] == "thrusters"
+    assert thr["change"]["relative_position"]["control_gain_r2"] > 0.1
+    assert grip["change"]["relative_position"]["control_gain_r2"] < 0.05
+    with pytest.raises(ValueError, match="channels"):
+        run_probe(recs, channels="rudder")
+
+
 def test_ridge_probe_picks_alpha_on_val_and_scores_test():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(300, 10))

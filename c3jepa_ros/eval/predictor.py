@@ -7,7 +7,8 @@ training), with recording-level bootstrap 95% CIs (:mod:`c3jepa_ros.eval.stats`)
 - free rollout error by horizon with the recorded controls against persistence (copy the
   anchor state), zeroed controls, and shuffled controls: the future command sequence of
   another test window matched on behaviour and anchor phase (same control distribution,
-  wrong pairing);
+  wrong pairing); both also on the thruster channels alone, gripper commands kept
+  (``zeroed_thrusters``, ``shuffled_thrusters``), with the terminal shift the thrusters cause;
 - a frozen ridge readout (:mod:`c3jepa_ros.eval.readout`, fit on train recordings only) from
   tokens to the privileged target-gripper relative position; the terminal relative-motion
   error ``|(R(z_hat_T) - R(z_0)) - (r_T - r_0)|`` in cm (readout motion against true motion,
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from c3jepa_ros.data.recording import NUM_THRUSTERS
 from c3jepa_ros.data.token_windows import (TokenRecording, load_token_recordings, phase_group,
                                            synthetic_recordings, tokens_encoder_id)
 from c3jepa_ros.eval.readout import RidgeReadout
@@ -152,6 +154,13 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
     partner, unmatched = matched_shuffle(win, rng)
     futs = {"recorded": C[:, H - 1:-1], "zeroed": np.zeros_like(C[:, H - 1:-1]),
             "shuffled": C[partner, H - 1:-1]}
+    # The same two ablations on the thruster channels alone (gripper commands kept): zeroing
+    # all 18 channels also moves the gripper commands to mid-range, which the gripper token
+    # shows, so it cannot tell whether the model uses the vehicle's own commands.
+    futs["zeroed_thrusters"] = futs["recorded"].copy()
+    futs["zeroed_thrusters"][..., :NUM_THRUSTERS] = 0.0
+    futs["shuffled_thrusters"] = futs["recorded"].copy()
+    futs["shuffled_thrusters"][..., :NUM_THRUSTERS] = C[partner, H - 1:-1, :NUM_THRUSTERS]
     preds = {k: rollout(model, S[:, :H], C[:, :H], f) for k, f in futs.items()}
     preds["persistence"] = np.repeat(anchor[:, None], F, axis=1)
     err = {k: latent_mse(model, p, true) for k, p in preds.items()}  # [W, F]
@@ -160,7 +169,13 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
         "shuffle_unmatched_windows": unmatched,
         "zeroed_vs_recorded": pair(err["zeroed"].mean(1), err["recorded"].mean(1)),
         "shuffled_vs_recorded": pair(err["shuffled"].mean(1), err["recorded"].mean(1)),
+        "zeroed_thrusters_vs_recorded": pair(err["zeroed_thrusters"].mean(1), err["recorded"].mean(1)),
+        "shuffled_thrusters_vs_recorded": pair(err["shuffled_thrusters"].mean(1), err["recorded"].mean(1)),
         "recorded_vs_persistence": pair(err["recorded"].mean(1), err["persistence"].mean(1)),
+        # how far the thruster commands move the 3 s prediction, against the true 3 s change
+        "thruster_effect_terminal": {
+            "mean_sq_shift": float(latent_mse(model, preds["recorded"][:, -1:], preds["zeroed_thrusters"][:, -1:]).mean()),
+            "mean_sq_true_change": float(err["persistence"][:, -1].mean())},
     }
 
     if win["rel"] is not None:  # level 4: frozen readout, relative motion in cm
@@ -188,6 +203,8 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
             "recorded_vs_persistence": pair(motion_err["recorded"][ok, -1], motion_err["persistence"][ok, -1], g[ok]),
             "zeroed_vs_recorded": pair(motion_err["zeroed"][ok, -1], motion_err["recorded"][ok, -1], g[ok]),
             "shuffled_vs_recorded": pair(motion_err["shuffled"][ok, -1], motion_err["recorded"][ok, -1], g[ok]),
+            "zeroed_thrusters_vs_recorded": pair(motion_err["zeroed_thrusters"][ok, -1],
+                                                 motion_err["recorded"][ok, -1], g[ok]),
             "by_behaviour": by_beh, "windows_without_pose": int((~ok).sum()),
         }
 

@@ -8,7 +8,8 @@ test):
 1. **Change probe** (ridge): predict the change over ``horizon`` states,
    ``y = s_{t+F} - s_t``, from (a) the anchor state and its recent change
    ``[z_t, z_t - z_{t-H+1}]``, (b) the same plus the future commands ``u_t..u_{t+F-1}``,
-   (c) the commands alone. Done twice: for the tokens (``s = z``) and for the privileged
+   (c) the commands alone; ``--channels thrusters`` keeps only the vehicle's own 12 thruster
+   channels of the commands (``gripper``: the 6 gripper channels). Done twice: for the tokens (``s = z``) and for the privileged
    target-gripper relative position (``s = r``). If commands raise R^2 for ``r`` but not
    for ``z``, the simulator's motion is control driven and the tokens do not carry it, so
    no predictor trained on these tokens can use the control.
@@ -28,21 +29,27 @@ from pathlib import Path
 
 import numpy as np
 
+from c3jepa_ros.data.recording import NUM_GRIPPER, NUM_THRUSTERS
 from c3jepa_ros.data.token_windows import TokenRecording, load_token_recordings
 from c3jepa_ros.eval.readout import ridge_solve
 
 ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+CHANNELS = {"all": slice(0, NUM_THRUSTERS + NUM_GRIPPER), "thrusters": slice(0, NUM_THRUSTERS),
+            "gripper": slice(NUM_THRUSTERS, NUM_THRUSTERS + NUM_GRIPPER)}  # command channels the probe sees
 
 
-def change_samples(recs: list[TokenRecording], horizon: int, history: int, stride: int) -> dict[str, np.ndarray]:
-    """Anchors t in [history-1, T-horizon) every ``stride`` states -> probe inputs and targets."""
+def change_samples(recs: list[TokenRecording], horizon: int, history: int, stride: int,
+                   channels: str = "all") -> dict[str, np.ndarray]:
+    """Anchors t in [history-1, T-horizon) every ``stride`` states -> probe inputs and targets;
+    the future commands keep only the ``channels`` group (CHANNELS)."""
+    ch = CHANNELS[channels]
     cols: dict[str, list] = {k: [] for k in ("state", "velocity", "controls", "dz", "dr", "r", "group")}
     for rec in recs:
         z = rec.tokens.reshape(rec.num_states, -1)  # [T, 5*D]
         for t in range(history - 1, rec.num_states - horizon, stride):
             cols["state"].append(z[t])
             cols["velocity"].append(z[t] - z[t - history + 1])
-            cols["controls"].append(rec.controls[t:t + horizon].ravel())  # [F*18]
+            cols["controls"].append(rec.controls[t:t + horizon, ch].ravel())  # [F*channels]
             cols["dz"].append(z[t + horizon] - z[t])
             if rec.rel_pos is not None:
                 cols["dr"].append(rec.rel_pos[t + horizon] - rec.rel_pos[t])
@@ -116,13 +123,15 @@ def mlp_readout(train: tuple, val: tuple, test: tuple, epochs: int = 20, seed: i
 
 
 def run_probe(recs: list[TokenRecording], horizon: int = 12, history: int = 4, stride: int = 2,
-              mlp_epochs: int = 20) -> dict:
-    splits = {s: change_samples([r for r in recs if r.split == s], horizon, history, stride)
+              mlp_epochs: int = 20, channels: str = "all") -> dict:
+    if channels not in CHANNELS:
+        raise ValueError(f"channels must be one of {sorted(CHANNELS)}, got {channels!r}")
+    splits = {s: change_samples([r for r in recs if r.split == s], horizon, history, stride, channels)
               for s in ("train", "val", "test")}
     has_pose = all(np.isfinite(d["dr"]).all() for d in splits.values())
     inputs = {"state+velocity": ("state", "velocity"), "state+velocity+controls": ("state", "velocity", "controls"),
               "controls": ("controls",)}
-    res: dict = {"horizon_states": horizon, "history": history, "stride": stride,
+    res: dict = {"horizon_states": horizon, "history": history, "stride": stride, "channels": channels,
                  "samples": {s: int(len(d["state"])) for s, d in splits.items()},
                  "recordings": {s: int(len(set(d["group"]))) for s, d in splits.items()}, "change": {}}
     for target in ("dz", "dr") if has_pose else ("dz",):
@@ -215,6 +224,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--history", type=int, default=4, help="states in the recent-change input")
     parser.add_argument("--stride", type=int, default=2, help="states between anchors")
     parser.add_argument("--mlp-epochs", type=int, default=20)
+    parser.add_argument("--channels", choices=sorted(CHANNELS), default="all",
+                        help="command channels given to the change probe (thrusters: the vehicle's own)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--stages", action="store_true",
                         help="also read the relative position out of each encoder stage (needs --features)")
@@ -228,7 +239,7 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     recs = load_token_recordings(args.tokens, args.release)
-    res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs)
+    res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs, args.channels)
     res.update(tokens=str(args.tokens), release=str(args.release),
                encoder_model_id=sorted({r.encoder_model_id for r in recs}))
     if args.stages:
