@@ -115,6 +115,24 @@ def test_forward_sequence_shapes_and_absent_view_carries_slots():
     assert not torch.equal(out["tokens"][1, 2, 1], out["tokens"][1, 1, 1])
 
 
+def test_grid_position_embedding_tells_patches_apart_and_old_configs_load():
+    from c3jepa_ros.model.slots import coordinate_grid
+
+    c = coordinate_grid((2, 3))
+    assert c.shape == (6, 4) and torch.allclose(c[0], torch.tensor([0.0, 0.0, 1.0, 1.0]))
+    assert torch.allclose(c[5], torch.tensor([1.0, 1.0, 0.0, 0.0]))
+    torch.manual_seed(0)
+    m = OcpdModel({**SMALL, "pos_embedding": "grid"})
+    with torch.no_grad():
+        m.feat_enc.pos.zero_()  # only the grid embedding can tell the patches apart now
+        same = torch.randn(1, 1, 16).expand(1, 16, 16)  # one feature vector at every patch
+        x = m.feat_enc(same)  # [1, P, d]
+    assert (x[0, 0] - x[0, -1]).abs().max() > 1e-2
+    assert OcpdModel(SMALL).feat_enc.coord_proj is None  # checkpoints without the key keep their layout
+    with pytest.raises(ValueError, match="pos_embedding"):
+        OcpdModel({**SMALL, "pos_embedding": "sinusoid"})
+
+
 @pytest.mark.parametrize("kind", ["xattn", "wsum", "mean", "rear"])
 def test_fusion_ignores_views_not_allowed(kind):
     torch.manual_seed(0)

@@ -39,7 +39,9 @@ MODEL_DEFAULTS: dict = {
     "feature_dim": 64, "grid": [12, 12], "cameras": CAMERAS, "ref_camera": "rear",
     "num_slots": 6, "slot_dim": 256, "token_dim": 128, "input_dim": 128, "iters": 2, "first_iters": 3,
     "fusion": "xattn", "heads": 8, "decoder_hidden": 128, "identity": "argmax",
+    "pos_embedding": "learned",  # learned: free per-patch embedding; grid: plus slot attention's soft grid embedding
 }
+POS_EMBEDDINGS = ("learned", "grid")
 CONFIG_KEYS = ["feature_dim", "grid", "cameras", "ref_camera", "num_slots", "slot_dim", "token_dim", "fusion"]
 
 
@@ -60,7 +62,9 @@ class OcpdModel(nn.Module):
         p = self.grid[0] * self.grid[1]
         k, ds, dt, dp = cfg["num_slots"], cfg["slot_dim"], cfg["token_dim"], cfg["feature_dim"]
         self.num_slots, self.token_dim = k, dt
-        self.feat_enc = FeatureEncoder(dp, p, cfg["input_dim"])
+        if cfg["pos_embedding"] not in POS_EMBEDDINGS:
+            raise ValueError(f"pos_embedding must be one of {POS_EMBEDDINGS}, got {cfg['pos_embedding']!r}")
+        self.feat_enc = FeatureEncoder(dp, p, cfg["input_dim"], self.grid if cfg["pos_embedding"] == "grid" else None)
         self.slot_init = nn.Parameter(torch.randn(k, ds) * 0.5)  # learned per-role first-frame slots
         self.slot_attn = SlotAttention(cfg["input_dim"], ds)
         self.predictor = SlotPredictor(ds)

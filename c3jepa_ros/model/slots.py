@@ -21,19 +21,42 @@ import torch.nn.functional as F
 from torch import nn
 
 
-class FeatureEncoder(nn.Module):
-    """Patch features -> slot-attention inputs with a learned 2-D position embedding."""
+def coordinate_grid(grid: tuple[int, int]) -> torch.Tensor:
+    """Patch-centre coordinates [h*w, 4]: (x, y, 1 - x, 1 - y) in [0, 1], row-major."""
+    ys, xs = torch.meshgrid(torch.linspace(0, 1, grid[0]), torch.linspace(0, 1, grid[1]), indexing="ij")
+    xy = torch.stack([xs.flatten(), ys.flatten()], dim=-1)  # [P, 2]
+    return torch.cat([xy, 1 - xy], dim=-1)  # [P, 4]
 
-    def __init__(self, feature_dim: int, num_patches: int, dim: int = 128) -> None:
+
+class FeatureEncoder(nn.Module):
+    """Patch features -> slot-attention inputs with a learned 2-D position embedding.
+
+    ``grid`` adds the soft position embedding of slot attention (Locatello et al.): a learned
+    linear map of the patch coordinates. It starts at the features' scale, where the free
+    per-patch embedding starts near zero and stayed ~8x below the features' variation
+    across patches in the trained encoder (ENCODER.md (g)), leaving the slots nearly blind
+    to where their patches are."""
+
+    def __init__(self, feature_dim: int, num_patches: int, dim: int = 128,
+                 grid: tuple[int, int] | None = None) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(feature_dim)
         self.fc1 = nn.Linear(feature_dim, dim)
         self.pos = nn.Parameter(torch.randn(num_patches, dim) * 0.02)
         self.fc2 = nn.Linear(dim, dim)
         self.out_norm = nn.LayerNorm(dim)
+        if grid is not None:
+            if grid[0] * grid[1] != num_patches:
+                raise ValueError(f"grid {grid} does not hold {num_patches} patches")
+            self.register_buffer("coords", coordinate_grid(grid), persistent=False)
+            self.coord_proj = nn.Linear(4, dim)
+        else:
+            self.coord_proj = None
 
     def forward(self, feats: torch.Tensor) -> torch.Tensor:
         h = self.fc1(self.norm(feats)) + self.pos  # [N, P, dim]
+        if self.coord_proj is not None:
+            h = h + self.coord_proj(self.coords)  # [P, dim] broadcast over N
         return self.out_norm(self.fc2(F.gelu(h)))  # [N, P, dim]
 
 
