@@ -13,6 +13,8 @@ test):
    target-gripper relative position (``s = r``). If commands raise R^2 for ``r`` but not
    for ``z``, the simulator's motion is control driven and the tokens do not carry it, so
    no predictor trained on these tokens can use the control.
+   ``--stages`` runs the same change probe on each encoder stage (the exact label masks'
+   moments first, as the positive control of what a linear probe can see).
 2. **Readout probe**: the relative position itself from the state's tokens, by ridge and
    by a small MLP (the paper's point that the geometry may be present but not linearly
    recoverable), against the constant train-mean prediction; RMSE in metres.
@@ -38,19 +40,29 @@ CHANNELS = {"all": slice(0, NUM_THRUSTERS + NUM_GRIPPER), "thrusters": slice(0, 
             "gripper": slice(NUM_THRUSTERS, NUM_THRUSTERS + NUM_GRIPPER)}  # command channels the probe sees
 
 
+def anchor_rows(z: np.ndarray, controls: np.ndarray, horizon: int, history: int, stride: int,
+                channels: str = "all") -> dict[str, np.ndarray]:
+    """One recording's representation ``z`` [T, F] and commands [T, 18] -> per anchor t in
+    [history-1, T-horizon) every ``stride`` states: state z_t, recent change z_t - z_{t-H+1},
+    the future commands of the ``channels`` group, and the change z_{t+F} - z_t."""
+    ch = CHANNELS[channels]
+    ts = np.arange(history - 1, len(z) - horizon, stride)
+    return {"state": z[ts], "velocity": z[ts] - z[ts - history + 1],
+            "controls": np.stack([controls[t:t + horizon, ch].ravel() for t in ts]) if len(ts) else
+            np.zeros((0, horizon * (ch.stop - ch.start))),  # [N, F*channels]
+            "dz": z[ts + horizon] - z[ts], "t": ts}
+
+
 def change_samples(recs: list[TokenRecording], horizon: int, history: int, stride: int,
                    channels: str = "all") -> dict[str, np.ndarray]:
-    """Anchors t in [history-1, T-horizon) every ``stride`` states -> probe inputs and targets;
-    the future commands keep only the ``channels`` group (CHANNELS)."""
-    ch = CHANNELS[channels]
+    """Token change probe inputs and targets of ``recs`` (``anchor_rows``), plus the privileged
+    relative position and its change (NaN where a recording has none)."""
     cols: dict[str, list] = {k: [] for k in ("state", "velocity", "controls", "dz", "dr", "r", "group")}
     for rec in recs:
-        z = rec.tokens.reshape(rec.num_states, -1)  # [T, 5*D]
-        for t in range(history - 1, rec.num_states - horizon, stride):
-            cols["state"].append(z[t])
-            cols["velocity"].append(z[t] - z[t - history + 1])
-            cols["controls"].append(rec.controls[t:t + horizon, ch].ravel())  # [F*channels]
-            cols["dz"].append(z[t + horizon] - z[t])
+        rows = anchor_rows(rec.tokens.reshape(rec.num_states, -1), rec.controls, horizon, history, stride, channels)
+        for k in ("state", "velocity", "controls", "dz"):
+            cols[k].extend(rows[k])
+        for t in rows["t"]:
             if rec.rel_pos is not None:
                 cols["dr"].append(rec.rel_pos[t + horizon] - rec.rel_pos[t])
                 cols["r"].append(rec.rel_pos[t])
@@ -178,7 +190,7 @@ def stage_representations(encoder_stem: str | Path, feature_dir: str | Path, rec
     state, out = enc.init_state(), {k: [] for k in ("per_view_tokens", "fused", "slot_mask_moments",
                                                     "true_mask_moments")}
     for t in range(feats.shape[0]):
-        z, _, masks, state = enc.step_features(feats[t], present[t], state)
+        z, _, masks, state = enc.step_features(feats[t], present[t], state)  # every state: the slots are recurrent
         if t % stride:
             continue
         attn = masks.reshape(masks.shape[0], masks.shape[1], -1).numpy()  # [V, K, P]
@@ -191,29 +203,48 @@ def stage_representations(encoder_stem: str | Path, feature_dir: str | Path, rec
     return {k: np.asarray(v, np.float64) for k, v in out.items()}
 
 
+STAGES = ("true_mask_moments", "slot_mask_moments", "per_view_tokens", "fused")
+
+
 def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[TokenRecording],
-                stride: int = 2) -> dict:
-    """Ridge readout of the relative position from each encoder stage (see ``stage_representations``)."""
+                stride: int = 2, horizon: int = 12, history: int = 4, channels: str = "all") -> dict:
+    """Per encoder stage (see ``stage_representations``): ridge readout of the relative
+    position, and the change probe (``anchor_rows``) with and without the ``channels``
+    commands, so a missing control response can be traced to the stage that loses it."""
     from c3jepa_ros.model.encoder import load_encoder
 
     enc = load_encoder(encoder_stem)
     splits: dict[str, dict[str, list]] = {}
+    change: dict[str, dict[str, dict[str, list]]] = {}
     for rec in recs:
         if rec.rel_pos is None:
             raise ValueError(f"recording {rec.id} has no relative position; the stage probe needs it")
-        reps = stage_representations(enc, feature_dir, rec, stride)
+        reps = stage_representations(enc, feature_dir, rec, 1)
         d = splits.setdefault(rec.split, {})
         for key, arr in reps.items():
-            d.setdefault(key, []).append(arr)
-        d.setdefault("r", []).append(rec.rel_pos[::stride][: len(reps["fused"])])
+            d.setdefault(key, []).append(arr[::stride])
+            rows = anchor_rows(arr, rec.controls[:len(arr)], horizon, history, stride, channels)
+            c = change.setdefault(key, {}).setdefault(rec.split, {})
+            for k in ("state", "velocity", "controls", "dz"):
+                c.setdefault(k, []).append(rows[k])
+        d.setdefault("r", []).append(rec.rel_pos[::stride][: len(reps["fused"][::stride])])
     data = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in splits.items()}
     ok = {s: np.isfinite(d["r"]).all(1) for s, d in data.items()}
     parts = lambda key: [(data[s][key][ok[s]], data[s]["r"][ok[s]]) for s in ("train", "val", "test")]  # noqa: E731
     const = float(np.sqrt(((data["test"]["r"][ok["test"]] - data["train"]["r"][ok["train"]].mean(0)) ** 2)
                           .sum(1).mean()))
     res = {"encoder_model_id": enc.model_id, "constant_test_rmse_m": const}
-    for key in ("true_mask_moments", "slot_mask_moments", "per_view_tokens", "fused"):
+    for key in STAGES:
         res[key] = ridge_probe(*parts(key))
+    res["change"] = {"channels": channels, "horizon_states": horizon}
+    for key in STAGES:
+        cd = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in change[key].items()}
+        row = {name: ridge_probe(*[(np.concatenate([cd[s][k] for k in keys], 1), cd[s]["dz"])
+                                   for s in ("train", "val", "test")])
+               for name, keys in (("state+velocity", ("state", "velocity")),
+                                  ("state+velocity+controls", ("state", "velocity", "controls")))}
+        row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
+        res["change"][key] = row
     return res
 
 
@@ -247,7 +278,8 @@ def main(args: argparse.Namespace) -> int:
 
         if not args.features:
             raise SystemExit("--stages needs --features (the feature cache of the encoder's backbone)")
-        res["stages"] = stage_probe(args.encoder or default_stem("encoder"), args.features, recs, args.stride)
+        res["stages"] = stage_probe(args.encoder or default_stem("encoder"), args.features, recs, args.stride,
+                                    args.horizon, args.history, args.channels)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
     for name, row in res["change"].items():
@@ -261,7 +293,9 @@ def main(args: argparse.Namespace) -> int:
     if "stages" in res:
         st = res["stages"]
         print("relative-position readout by encoder stage, test RMSE (m): "
-              + ", ".join(f"{k} {v['test_rmse']:.3f}" for k, v in st.items() if isinstance(v, dict))
+              + ", ".join(f"{k} {st[k]['test_rmse']:.3f}" for k in STAGES)
               + f" (constant {st['constant_test_rmse_m']:.3f})")
+        print(f"{args.channels} gain on each stage's change over {args.horizon} states, test R^2: "
+              + ", ".join(f"{k} {st['change'][k]['control_gain_r2']:+.3f}" for k in STAGES))
     print(f"wrote {args.json}")
     return 0
