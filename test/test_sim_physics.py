@@ -108,12 +108,10 @@ def test_commands_clipped_and_checked():
 
 
 def test_pulse_excitation_holds_open_loop_pulses_on_the_state_grid():
-    from c3jepa_ros.sim.excitation import STATE_DT
-
     world = SimWorld(seed=5, render=False)
     beh = make_behaviour("pulse_excitation", world, 5, 20.0)
     beh.start()
-    ticks = int(round(STATE_DT / 0.05))
+    ticks = int(round(world.state_dt / 0.05))
     cmds, phases, rel = [], [], []
     for _ in range(int(20.0 / 0.05)):
         cmd = beh.act()

@@ -46,13 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _pulse_commands(rng: np.random.Generator) -> np.ndarray:
     """One random body-frame motion pulse as 18-channel commands [18]."""
-    from c3jepa_ros.sim.control import allocate
+    from c3jepa_ros.sim.excitation import pulse_thrusters
 
-    direction = rng.normal(size=4)  # surge, sway, heave, yaw
-    direction /= np.linalg.norm(direction)
-    wrench = np.array([1400 * direction[0], 1000 * direction[1], 900 * direction[2], 0, 0, 450 * direction[3]])
     cmd = np.zeros(18)
-    cmd[:12] = allocate(wrench)
+    cmd[:12] = pulse_thrusters(rng)  # full strength
     cmd[12:] = [-1, 0, -1, -1, -1, 0]  # gripper held retracted and open (the reset pose)
     return cmd
 

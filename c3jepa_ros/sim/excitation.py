@@ -23,12 +23,22 @@ import numpy as np
 from c3jepa_ros.sim.behaviour_base import GRIP_OPEN, Behaviour
 from c3jepa_ros.sim.control import allocate
 
-STATE_DT = 0.25  # s; commands change only on this grid
 PULSE_WRENCH = np.array([1400.0, 1000.0, 900.0, 450.0])  # N, N, N, N m: surge, sway, heave, yaw at full strength
 PULSE_STEPS = (2, 7)  # state steps per pulse, [lo, hi)
 REST_STEPS = (1, 7)  # state steps of thrusters off between pulses, [lo, hi)
 RANGE_M = (0.3, 4.0)  # horizontal distance to the target that keeps it in view
 HEIGHT_M = (0.6, 2.8)  # height above the target
+
+
+def pulse_thrusters(rng: np.random.Generator, strength: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """Thruster commands [12] of one body-frame wrench pulse: a random unit mix of surge, sway,
+    heave and yaw, scaled by PULSE_WRENCH and a strength drawn from ``strength`` (no draw
+    when the range is a single value). Shared by this behaviour and ``eval.ranking``."""
+    direction = rng.normal(size=4)  # surge, sway, heave, yaw
+    direction /= np.linalg.norm(direction)
+    scale = strength[0] if strength[0] == strength[1] else rng.uniform(*strength)
+    w = scale * PULSE_WRENCH * direction
+    return allocate(np.array([w[0], w[1], w[2], 0.0, 0.0, w[3]]))
 
 
 class PulseExcitation(Behaviour):
@@ -47,7 +57,7 @@ class PulseExcitation(Behaviour):
         self._rest()
 
     def _grid(self) -> int:
-        return int(np.floor(self.t / STATE_DT + 1e-6))
+        return int(np.floor(self.t / self.w.state_dt + 1e-6))  # commands change only on the state grid
 
     def _rest(self) -> None:
         self.set_phase("rest")
@@ -56,10 +66,7 @@ class PulseExcitation(Behaviour):
 
     def _pulse(self) -> None:
         self.set_phase("pulse")
-        direction = self.rng.normal(size=4)  # surge, sway, heave, yaw
-        direction /= np.linalg.norm(direction)
-        w = self.rng.uniform(0.4, 1.0) * PULSE_WRENCH * direction
-        self.block_cmd = allocate(np.array([w[0], w[1], w[2], 0.0, 0.0, w[3]])) + self.rng.normal(0, 0.01, 12)
+        self.block_cmd = pulse_thrusters(self.rng, (0.4, 1.0)) + self.rng.normal(0, 0.01, 12)
         self.block_end = self._grid() + int(self.rng.integers(*PULSE_STEPS))
         if self.rng.random() < 0.25:  # sometimes move the gripper too, so its channels vary
             self.grip_goal = np.r_[self.rng.uniform(-1, 1, 2), self.rng.choice([-1.0, 1.0], 2), self.rng.uniform(-1, 1, 2)]
