@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from c3jepa_ros.data.token_windows import synthetic_recordings
-from c3jepa_ros.eval.probe import change_samples, r2_score, ridge_probe, run_probe
+from c3jepa_ros.eval.probe import (anchor_rows, change_samples, r2_score, ridge_probe, run_probe,
+                                   target_centroid_rows)
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +66,34 @@ def test_ridge_probe_picks_alpha_on_val_and_scores_test():
     out = ridge_probe((X[:200], Y[:200]), (X[200:250], Y[200:250]), (X[250:], Y[250:]))
     assert out["test_r2"] > 0.99 and out["alpha"] <= 10.0
     assert r2_score(np.zeros_like(Y) + Y.mean(0), Y) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_keep_filter_drops_windows_that_touch_an_unkept_state(recs):
+    z, u = np.arange(40.0)[:, None], np.zeros((40, 18))
+    keep = np.ones(40, bool)
+    keep[[10, 30]] = False
+    rows = anchor_rows(z, u, horizon=5, history=4, stride=1, keep=keep)
+    for t in rows["t"]:
+        assert keep[t - 3] and keep[t] and keep[t + 5]
+    assert 13 not in rows["t"] and 10 not in rows["t"] and 5 not in rows["t"] and 12 in rows["t"]
+    # run_probe takes the filter per recording and reports the target token on its own.
+    kept = {r.id: np.ones(r.num_states, bool) for r in recs}
+    for r in recs:
+        kept[r.id][::5] = False
+    res = run_probe(recs, horizon=8, history=4, stride=2, mlp_epochs=1, keep=kept)
+    full = run_probe(recs, horizon=8, history=4, stride=2, mlp_epochs=1)
+    assert res["target_visible_only"] and res["samples"]["train"] < full["samples"]["train"]
+    assert "target_token" in res["change"]
+
+
+def test_target_centroid_rows_keep_only_anchors_the_view_sees():
+    t, v = 30, 2
+    m = np.zeros((t, v, 2, 3))
+    m[:, :, 0, 0] = 0.05  # target mass in both views
+    m[:, :, 0, 1] = np.linspace(0, 1, t)[:, None]  # its centroid row drifts
+    m[12:, 1, 0, 0] = 0.0  # view 1 loses it at state 12
+    u = np.zeros((t, 18))
+    rows = target_centroid_rows(m.reshape(t, -1), m.reshape(t, -1), u, horizon=4, history=3, stride=1)
+    assert len(rows) == v and rows[0]["dz"].shape[1] == 2
+    assert len(rows[0]["t"]) == len(range(2, t - 4)) and all(tt + 4 < 12 for tt in rows[1]["t"])
+    np.testing.assert_allclose(rows[0]["dz"][:, 0], 4 / (t - 1), rtol=1e-6)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from c3jepa_ros.data.recording import NUM_GRIPPER, NUM_THRUSTERS
-from c3jepa_ros.data.token_windows import TokenRecording, load_token_recordings
+from c3jepa_ros.data.token_windows import TOKEN_DIM, TokenRecording, load_token_recordings
 from c3jepa_ros.eval.readout import ridge_solve
 
 ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
@@ -41,12 +41,15 @@ CHANNELS = {"all": slice(0, NUM_THRUSTERS + NUM_GRIPPER), "thrusters": slice(0, 
 
 
 def anchor_rows(z: np.ndarray, controls: np.ndarray, horizon: int, history: int, stride: int,
-                channels: str = "all") -> dict[str, np.ndarray]:
+                channels: str = "all", keep: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """One recording's representation ``z`` [T, F] and commands [T, 18] -> per anchor t in
     [history-1, T-horizon) every ``stride`` states: state z_t, recent change z_t - z_{t-H+1},
-    the future commands of the ``channels`` group, and the change z_{t+F} - z_t."""
+    the future commands of the ``channels`` group, and the change z_{t+F} - z_t.
+    ``keep`` bool [T]: only anchors whose three states t-H+1, t and t+F are all kept."""
     ch = CHANNELS[channels]
     ts = np.arange(history - 1, len(z) - horizon, stride)
+    if keep is not None:
+        ts = ts[keep[ts - history + 1] & keep[ts] & keep[ts + horizon]]
     return {"state": z[ts], "velocity": z[ts] - z[ts - history + 1],
             "controls": np.stack([controls[t:t + horizon, ch].ravel() for t in ts]) if len(ts) else
             np.zeros((0, horizon * (ch.stop - ch.start))),  # [N, F*channels]
@@ -54,14 +57,17 @@ def anchor_rows(z: np.ndarray, controls: np.ndarray, horizon: int, history: int,
 
 
 def change_samples(recs: list[TokenRecording], horizon: int, history: int, stride: int,
-                   channels: str = "all") -> dict[str, np.ndarray]:
-    """Token change probe inputs and targets of ``recs`` (``anchor_rows``), plus the privileged
+                   channels: str = "all", keep: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+    """Token change probe inputs and targets of ``recs`` (``anchor_rows``; ``keep`` maps a
+    recording id to its kept states), plus the target token's own change, and the privileged
     relative position and its change (NaN where a recording has none)."""
-    cols: dict[str, list] = {k: [] for k in ("state", "velocity", "controls", "dz", "dr", "r", "group")}
+    cols: dict[str, list] = {k: [] for k in ("state", "velocity", "controls", "dz", "dz_target", "dr", "r", "group")}
     for rec in recs:
-        rows = anchor_rows(rec.tokens.reshape(rec.num_states, -1), rec.controls, horizon, history, stride, channels)
+        rows = anchor_rows(rec.tokens.reshape(rec.num_states, -1), rec.controls, horizon, history, stride, channels,
+                           None if keep is None else keep[rec.id])
         for k in ("state", "velocity", "controls", "dz"):
             cols[k].extend(rows[k])
+        cols["dz_target"].extend(rows["dz"][:, :TOKEN_DIM])  # row 0 of the state: the fused target token
         for t in rows["t"]:
             if rec.rel_pos is not None:
                 cols["dr"].append(rec.rel_pos[t + horizon] - rec.rel_pos[t])
@@ -71,7 +77,8 @@ def change_samples(recs: list[TokenRecording], horizon: int, history: int, strid
                 cols["r"].append(np.full(3, np.nan))
             cols["group"].append(rec.id)
     if not cols["state"]:
-        raise ValueError(f"no probe windows: recordings shorter than history {history} + horizon {horizon}")
+        raise ValueError(f"no probe windows: recordings shorter than history {history} + horizon {horizon}, "
+                         "or no window passes the visibility filter")
     return {k: np.asarray(v, np.float64 if k != "group" else str) for k, v in cols.items()}
 
 
@@ -135,24 +142,26 @@ def mlp_readout(train: tuple, val: tuple, test: tuple, epochs: int = 20, seed: i
 
 
 def run_probe(recs: list[TokenRecording], horizon: int = 12, history: int = 4, stride: int = 2,
-              mlp_epochs: int = 20, channels: str = "all") -> dict:
+              mlp_epochs: int = 20, channels: str = "all", keep: dict[str, np.ndarray] | None = None) -> dict:
     if channels not in CHANNELS:
         raise ValueError(f"channels must be one of {sorted(CHANNELS)}, got {channels!r}")
-    splits = {s: change_samples([r for r in recs if r.split == s], horizon, history, stride, channels)
+    splits = {s: change_samples([r for r in recs if r.split == s], horizon, history, stride, channels, keep)
               for s in ("train", "val", "test")}
     has_pose = all(np.isfinite(d["dr"]).all() for d in splits.values())
     inputs = {"state+velocity": ("state", "velocity"), "state+velocity+controls": ("state", "velocity", "controls"),
               "controls": ("controls",)}
     res: dict = {"horizon_states": horizon, "history": history, "stride": stride, "channels": channels,
+                 "target_visible_only": keep is not None,
                  "samples": {s: int(len(d["state"])) for s, d in splits.items()},
                  "recordings": {s: int(len(set(d["group"]))) for s, d in splits.items()}, "change": {}}
-    for target in ("dz", "dr") if has_pose else ("dz",):
+    names = {"dz": "tokens", "dz_target": "target_token", "dr": "relative_position"}
+    for target in ("dz", "dz_target", "dr") if has_pose else ("dz", "dz_target"):
         row = {}
         for name, keys in inputs.items():
             parts = [(np.concatenate([d[k] for k in keys], 1), d[target]) for d in splits.values()]
             row[name] = ridge_probe(*parts)
         row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
-        res["change"]["tokens" if target == "dz" else "relative_position"] = row
+        res["change"][names[target]] = row
     if has_pose:
         parts = [(d["state"], d["r"]) for d in splits.values()]
         const = float(np.sqrt(((splits["test"]["r"] - splits["train"]["r"].mean(0)) ** 2).sum(1).mean()))
@@ -204,10 +213,47 @@ def stage_representations(encoder_stem: str | Path, feature_dir: str | Path, rec
 
 
 STAGES = ("true_mask_moments", "slot_mask_moments", "per_view_tokens", "fused")
+MIN_VIEW_MASS = 0.01  # the target covers at least 1 % of a view's patches in its label mask
+
+
+def target_centroid_rows(moments: np.ndarray, seen_moments: np.ndarray, controls: np.ndarray, horizon: int,
+                         history: int, stride: int, channels: str = "all") -> list[dict[str, np.ndarray]]:
+    """Mask moments [T, V*2*3] (``stage_representations``) -> per view, the change probe's
+    rows (``anchor_rows``) of the target's centroid (row, column) in that view, on anchors
+    whose three states all see the target in that view by the label (``seen_moments``).
+
+    The positive control the pooled probe lacks: a centroid is only defined where the view
+    sees the object, and pooled over views its jumps on entering and leaving a view drown
+    the motion."""
+    t = len(moments)
+    m = moments.reshape(t, -1, 2, 3)  # [T, V, object, (mass, row, col)]
+    seen = seen_moments.reshape(t, -1, 2, 3)[:, :, 0, 0] >= MIN_VIEW_MASS  # [T, V]
+    return [anchor_rows(m[:, v, 0, 1:], controls[:t], horizon, history, stride, channels, seen[:, v])
+            for v in range(m.shape[1])]
+
+
+def target_visibility(feature_dir: str | Path, recs: list[TokenRecording]) -> dict[str, np.ndarray]:
+    """Recording id -> bool [T]: the privileged label says some camera sees the target.
+
+    Where no camera sees it, its token cannot show where thrust moved it; pooling those
+    states into the change probe drowns the states that can (an excitation recording sees
+    its target in about a fifth of them)."""
+    out = {}
+    for rec in recs:
+        path = Path(feature_dir) / f"{rec.id}.npz"
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no feature cache for recording {rec.id} (--features)")
+        with np.load(path) as data:
+            vis = np.asarray(data["visibility"], np.float32)  # [T, V, 2] label pixel fraction per object
+        if len(vis) != rec.num_states:
+            raise ValueError(f"{path}: {len(vis)} states, token cache has {rec.num_states}")
+        out[rec.id] = (vis[..., 0] > 0).any(axis=1)
+    return out
 
 
 def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[TokenRecording],
-                stride: int = 2, horizon: int = 12, history: int = 4, channels: str = "all") -> dict:
+                stride: int = 2, horizon: int = 12, history: int = 4, channels: str = "all",
+                keep: dict[str, np.ndarray] | None = None) -> dict:
     """Per encoder stage (see ``stage_representations``): ridge readout of the relative
     position, and the change probe (``anchor_rows``) with and without the ``channels``
     commands, so a missing control response can be traced to the stage that loses it."""
@@ -216,6 +262,7 @@ def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[To
     enc = load_encoder(encoder_stem)
     splits: dict[str, dict[str, list]] = {}
     change: dict[str, dict[str, dict[str, list]]] = {}
+    centroid: dict[tuple[str, int], dict[str, dict[str, list]]] = {}  # (stage, view) -> split -> rows
     for rec in recs:
         if rec.rel_pos is None:
             raise ValueError(f"recording {rec.id} has no relative position; the stage probe needs it")
@@ -223,11 +270,19 @@ def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[To
         d = splits.setdefault(rec.split, {})
         for key, arr in reps.items():
             d.setdefault(key, []).append(arr[::stride])
-            rows = anchor_rows(arr, rec.controls[:len(arr)], horizon, history, stride, channels)
+            rows = anchor_rows(arr, rec.controls[:len(arr)], horizon, history, stride, channels,
+                               None if keep is None else keep[rec.id][:len(arr)])
             c = change.setdefault(key, {}).setdefault(rec.split, {})
             for k in ("state", "velocity", "controls", "dz"):
                 c.setdefault(k, []).append(rows[k])
         d.setdefault("r", []).append(rec.rel_pos[::stride][: len(reps["fused"][::stride])])
+        for key in ("true_mask_moments", "slot_mask_moments"):
+            per_view = target_centroid_rows(reps[key], reps["true_mask_moments"], rec.controls, horizon, history,
+                                            stride, channels)
+            for v, rows in enumerate(per_view):
+                c = centroid.setdefault((key, v), {}).setdefault(rec.split, {})
+                for k in ("state", "velocity", "controls", "dz"):
+                    c.setdefault(k, []).append(rows[k])
     data = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in splits.items()}
     ok = {s: np.isfinite(d["r"]).all(1) for s, d in data.items()}
     parts = lambda key: [(data[s][key][ok[s]], data[s]["r"][ok[s]]) for s in ("train", "val", "test")]  # noqa: E731
@@ -245,6 +300,16 @@ def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[To
                                   ("state+velocity+controls", ("state", "velocity", "controls")))}
         row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
         res["change"][key] = row
+    res["target_centroid_by_view"] = {}
+    for (key, v), by_split in sorted(centroid.items()):
+        cd = {s: {k: np.concatenate(vals) for k, vals in d.items()} for s, d in by_split.items()}
+        entry = {"camera": enc.cameras[v], "test_anchors": int(len(cd.get("test", {}).get("dz", [])))}
+        if all(len(cd.get(s, {}).get("dz", [])) >= 10 for s in ("train", "val", "test")):
+            base, full = (ridge_probe(*[(np.concatenate([cd[s][k] for k in keys], 1), cd[s]["dz"])
+                                        for s in ("train", "val", "test")])["test_r2"]
+                          for keys in (("state", "velocity"), ("state", "velocity", "controls")))
+            entry.update(state_velocity_r2=base, with_controls_r2=full, control_gain_r2=full - base)
+        res["target_centroid_by_view"].setdefault(key, []).append(entry)
     return res
 
 
@@ -257,11 +322,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mlp-epochs", type=int, default=20)
     parser.add_argument("--channels", choices=sorted(CHANNELS), default="all",
                         help="command channels given to the change probe (thrusters: the vehicle's own)")
+    parser.add_argument("--target-visible", action="store_true",
+                        help="change probes only on windows where some camera sees the target (needs --features)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--stages", action="store_true",
                         help="also read the relative position out of each encoder stage (needs --features)")
     parser.add_argument("--encoder", default="", help="--stages: encoder stem (default: shipped)")
-    parser.add_argument("--features", default="", help="--stages: feature cache of the encoder's backbone")
+    parser.add_argument("--features", default="",
+                        help="--stages, --target-visible: feature cache of the encoder's backbone (holds the labels)")
     parser.add_argument("--json", required=True, help="output JSON path")
 
 
@@ -270,16 +338,17 @@ def main(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(max(1, args.threads))
     recs = load_token_recordings(args.tokens, args.release)
-    res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs, args.channels)
+    if (args.stages or args.target_visible) and not args.features:
+        raise SystemExit("--stages and --target-visible need --features (the feature cache of the encoder's backbone)")
+    keep = target_visibility(args.features, recs) if args.target_visible else None
+    res = run_probe(recs, args.horizon, args.history, args.stride, args.mlp_epochs, args.channels, keep)
     res.update(tokens=str(args.tokens), release=str(args.release),
                encoder_model_id=sorted({r.encoder_model_id for r in recs}))
     if args.stages:
         from c3jepa_ros.checkpoints import default_stem
 
-        if not args.features:
-            raise SystemExit("--stages needs --features (the feature cache of the encoder's backbone)")
         res["stages"] = stage_probe(args.encoder or default_stem("encoder"), args.features, recs, args.stride,
-                                    args.horizon, args.history, args.channels)
+                                    args.horizon, args.history, args.channels, keep)
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
     for name, row in res["change"].items():
@@ -297,5 +366,10 @@ def main(args: argparse.Namespace) -> int:
               + f" (constant {st['constant_test_rmse_m']:.3f})")
         print(f"{args.channels} gain on each stage's change over {args.horizon} states, test R^2: "
               + ", ".join(f"{k} {st['change'][k]['control_gain_r2']:+.3f}" for k in STAGES))
+        for key, views in st["target_centroid_by_view"].items():
+            print(f"{args.channels} gain on the target's {key.split('_')[0]}-mask centroid per view: "
+                  + ", ".join(f"{e['camera']} {e['control_gain_r2']:+.3f} (n {e['test_anchors']})"
+                              if "control_gain_r2" in e else f"{e['camera']} - (n {e['test_anchors']})"
+                              for e in views))
     print(f"wrote {args.json}")
     return 0
