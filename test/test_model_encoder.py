@@ -133,6 +133,66 @@ def test_grid_position_embedding_tells_patches_apart_and_old_configs_load():
         OcpdModel({**SMALL, "pos_embedding": "sinusoid"})
 
 
+def test_mask_moments_and_geometry_embedding_move_the_token_with_the_object():
+    from c3jepa_ros.model.geometry import GeometryEmbedding, mask_moments
+
+    grid = (4, 4)
+    mask = torch.zeros(2, 16)
+    mask[0, [0, 1, 4, 5]] = 1.0  # top-left 2x2 block
+    mask[1, [10, 11, 14, 15]] = 1.0  # bottom-right 2x2 block
+    m = mask_moments(mask, grid)  # [2, 5]
+    assert torch.allclose(m[:, 0], torch.tensor([0.25, 0.25]))
+    assert torch.allclose(m[0, 1:3], torch.tensor([-2 / 3, -2 / 3]), atol=1e-5)
+    assert torch.allclose(m[1, 1:3], torch.tensor([2 / 3, 2 / 3]), atol=1e-5)
+    assert torch.allclose(m[:, 3:], torch.full((2, 2), 1 / 3), atol=1e-3)
+    torch.manual_seed(0)
+    geo = GeometryEmbedding(grid, 32)
+    emb = geo(mask.view(1, 2, 16))  # [1, 2, 32]
+    assert emb.shape == (1, 2, 32) and (emb[0, 0] - emb[0, 1]).abs().max() > 1e-3
+    # A view that barely sees the object: its centroid is noise, and the gate removes it.
+    faint_a, faint_b = torch.zeros(1, 1, 16), torch.zeros(1, 1, 16)
+    faint_a[..., 0], faint_b[..., 15] = 1e-4, 1e-4
+    assert geo.features(faint_a)[..., :-3].abs().max() < 1e-3
+    assert torch.allclose(geo(faint_a), geo(faint_b), atol=1e-3)
+    # In the model, the bound objects' tokens carry it and the geometry is read, not trained through.
+    model = OcpdModel({**SMALL, "geometry": "moments"})
+    tokens, attn = torch.randn(1, 6, 32), torch.rand(1, 6, 16, requires_grad=True)
+    _, obj = model.bound_objects(tokens, attn, "fixed")
+    obj.sum().backward()
+    assert attn.grad is None or torch.count_nonzero(attn.grad) == 0
+    _, plain = OcpdModel(SMALL).bound_objects(tokens, attn, "fixed")
+    assert torch.equal(plain, tokens[:, :2]) and OcpdModel(SMALL).geometry is None
+    with pytest.raises(ValueError, match="geometry"):
+        OcpdModel({**SMALL, "geometry": "boxes"})
+
+
+def test_geometry_code_is_fixed_follows_the_object_and_skips_views_left_out():
+    from c3jepa_ros.model.geometry import GeometryCode
+
+    code = GeometryCode((4, 4), 32, num_views=2, scale=0.6, seed=0)
+    assert torch.equal(code.proj, GeometryCode((4, 4), 32, 2, 0.6, seed=0).proj)  # seeded: reproducible
+    assert "proj" in code.state_dict() and not any(p.requires_grad for p in code.parameters())
+    masks = torch.zeros(1, 2, 1, 16)
+    masks[0, :, 0, [0, 1, 4, 5]] = 1.0  # the object top-left in both views
+    moved = masks.clone()
+    moved[0, 0, 0] = 0.0
+    moved[0, 0, 0, [1, 2, 5, 6]] = 1.0  # one patch to the right in view 0
+    both = torch.ones(1, 2, dtype=torch.bool)
+    a, b = code(masks, both), code(moved, both)  # [1, 1, 32]
+    assert a.shape == (1, 1, 32) and (a - b).abs().max() > 0.05
+    only_view1 = torch.tensor([[False, True]])
+    assert torch.allclose(code(masks, only_view1), code(moved, only_view1))  # view 0 left out: no change
+    # In the model the code lands on the fused token, so a state says where its objects are.
+    torch.manual_seed(0)
+    model = OcpdModel({**SMALL, "geometry": "code"}).eval()
+    feats = torch.randn(1, 2, 4, 16, 16)
+    out = model.forward_sequence(feats, torch.ones(1, 2, 4, dtype=torch.bool))
+    plain = OcpdModel({**SMALL, "geometry": "none"})
+    plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("geometry.")})
+    ref = plain.eval().forward_sequence(feats, torch.ones(1, 2, 4, dtype=torch.bool))
+    assert torch.equal(out["tokens"], ref["tokens"]) and not torch.allclose(out["fused"], ref["fused"])
+
+
 @pytest.mark.parametrize("kind", ["xattn", "wsum", "mean", "rear"])
 def test_fusion_ignores_views_not_allowed(kind):
     torch.manual_seed(0)

@@ -258,6 +258,12 @@ def test_init_from_copies_weights_and_refuses_another_shape(data, tmp_path):
                          model={**TINY_MODEL, "token_dim": 16}, init_from=str(tmp_path / "a" / "encoder"))
     with pytest.raises(CheckpointError, match="token_dim"):
         run_train(other)
+    # Adding mask geometry to an encoder trained without it: every old weight carries over.
+    geo = write_config(tmp_path / "d.yaml", data / "feats", tmp_path / "d", steps=1, lr=0.0,
+                       model={**TINY_MODEL, "geometry": "moments"}, init_from=str(tmp_path / "a" / "encoder"))
+    assert run_train(geo) == 0
+    d = load_file(tmp_path / "d" / "encoder.safetensors")
+    assert any(k.startswith("geometry.") for k in d) and all(torch.equal(a[k], d[k]) for k in a)
 
 
 def test_release_and_feature_overrides_replace_the_config_paths(data, tmp_path):

@@ -31,6 +31,7 @@ from torch import nn
 from c3jepa_ros.model.backbone import FrozenBackbone, load_backbone
 from c3jepa_ros.model.checkpoint import CheckpointError, check_state_dict, load_checkpoint
 from c3jepa_ros.model.fusion import CrossViewMerge, MergeDecoder
+from c3jepa_ros.model.geometry import GeometryCode, GeometryEmbedding, geometry_or_none, object_masks
 from c3jepa_ros.model.slots import BroadcastDecoder, FeatureEncoder, SlotAdapter, SlotAttention, SlotPredictor
 
 CAMERAS = ["front", "right", "bottom", "rear"]
@@ -40,6 +41,9 @@ MODEL_DEFAULTS: dict = {
     "num_slots": 6, "slot_dim": 256, "token_dim": 128, "input_dim": 128, "iters": 2, "first_iters": 3,
     "fusion": "xattn", "heads": 8, "decoder_hidden": 128, "identity": "argmax",
     "pos_embedding": "learned",  # learned: free per-patch embedding; grid: plus slot attention's soft grid embedding
+    # Bound objects' mask geometry in their tokens (model/geometry.py): none, moments (learned,
+    # per view, before fusion) or code (fixed per-view code of the fused views, after fusion).
+    "geometry": "none", "geometry_scale": 0.6,
 }
 POS_EMBEDDINGS = ("learned", "grid")
 CONFIG_KEYS = ["feature_dim", "grid", "cameras", "ref_camera", "num_slots", "slot_dim", "token_dim", "fusion"]
@@ -76,6 +80,26 @@ class OcpdModel(nn.Module):
         self.vis_head = nn.Sequential(nn.LayerNorm(dt), nn.Linear(dt, 64), nn.GELU(), nn.Linear(64, 1))
         self.fusion = CrossViewMerge(cfg["fusion"], dt, cfg["heads"], len(self.cameras), 2, self.ref_view)
         self.merge_decoder = MergeDecoder(dt, dp, p, len(self.cameras), 2, cfg["decoder_hidden"])
+        self.geometry = geometry_or_none(cfg["geometry"], self.grid, dt, len(self.cameras), cfg["geometry_scale"])
+
+    def bound_objects(self, tokens: torch.Tensor, attn: torch.Tensor, identity: str):
+        """Slot tokens [N, K, D] and masks [N, K, P] -> (slot index [N, 2], object tokens
+        [N, 2, D], with their mask geometry added when ``geometry`` is on)."""
+        idx = self.object_index(tokens, identity)  # [N, 2]
+        obj = torch.gather(tokens, 1, idx.unsqueeze(-1).expand(-1, -1, self.token_dim))  # [N, 2, D]
+        if isinstance(self.geometry, GeometryEmbedding):
+            obj = obj + self.geometry(object_masks(attn, idx))  # [N, 2, D]
+        return idx, obj
+
+    def fuse(self, obj: torch.Tensor, attn: torch.Tensor, idx: torch.Tensor, allowed: torch.Tensor,
+             vis_logits: torch.Tensor) -> torch.Tensor:
+        """Per-view objects [B, V, 2, D], slot masks [B*V, K, P], slot index [B*V, 2], allowed
+        [B, V], visibility logits [B, V, 2] -> fused [B, 2, D] (plus the geometry code when on)."""
+        fused = self.fusion(obj, allowed, vis_logits)  # [B, 2, D]
+        if isinstance(self.geometry, GeometryCode):
+            b, v = allowed.shape
+            fused = fused + self.geometry(object_masks(attn, idx).view(b, v, 2, -1), allowed)  # [B, 2, D]
+        return fused
 
     # -- per-frame pieces --------------------------------------------------------------
     def encode_frame(self, feats: torch.Tensor, prev: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,10 +145,9 @@ class OcpdModel(nn.Module):
             new = torch.where(pres, new, prev)  # absent camera: carry its slots (initial ones at t=0)
             slots = new
             tokens = self.adapter.tokens(slots)  # [BV, K, D]
-            idx = self.object_index(tokens, identity)  # [BV, 2]
-            obj = torch.gather(tokens, 1, idx.unsqueeze(-1).expand(-1, -1, self.token_dim))  # [BV, 2, D]
+            idx, obj = self.bound_objects(tokens, attn, identity)  # [BV, 2], [BV, 2, D]
             vis_logits = self.vis_head(obj).squeeze(-1)  # [BV, 2]
-            fused = self.fusion(obj.view(b, v, 2, -1), allowed[:, t], vis_logits.view(b, v, 2))  # [B, 2, D]
+            fused = self.fuse(obj.view(b, v, 2, -1), attn, idx, allowed[:, t], vis_logits.view(b, v, 2))  # [B, 2, D]
             step = {"tokens": tokens.view(b, v, k, -1), "attn": attn.view(b, v, k, p),
                     "obj_index": idx.view(b, v, 2), "vis_logits": vis_logits.view(b, v, 2),
                     "affinity": self.affinity(tokens).view(b, v, 2, k), "fused": fused}
@@ -205,10 +228,9 @@ class OcpdEncoder:
         prev = state.slots if state.slots is not None else m.slot_init.expand_as(new)
         new = torch.where(present_t.view(v, 1, 1), new, prev)  # absent camera: carry its slots
         tokens = m.adapter.tokens(new)  # [V, K, D]
-        idx = m.object_index(tokens, self.identity)  # [V, 2]
-        obj = torch.gather(tokens, 1, idx.unsqueeze(-1).expand(-1, -1, m.token_dim))  # [V, 2, D]
+        idx, obj = m.bound_objects(tokens, attn, self.identity)  # [V, 2], [V, 2, D]
         vis_logits = m.vis_head(obj).squeeze(-1)  # [V, 2]
-        fused = m.fusion(obj.unsqueeze(0), present_t.unsqueeze(0), vis_logits.unsqueeze(0))[0]  # [2, D]
+        fused = m.fuse(obj.unsqueeze(0), attn, idx, present_t.unsqueeze(0), vis_logits.unsqueeze(0))[0]  # [2, D]
         ref = m.ref_view if bool(present_t[m.ref_view]) else int(present_t.nonzero()[0, 0])
         z = torch.cat([fused, tokens[ref, 3:6]], dim=0)  # [5, D]
         vis = (vis_logits.sigmoid() * present_t.unsqueeze(-1)).T  # [2, V]

@@ -193,6 +193,10 @@ def init_from_checkpoint(model: OcpdModel, stem: str | Path, backbone_id: str) -
     ours = {k: model.config.get(k) for k in CONFIG_KEYS}
     if theirs != ours:
         raise CheckpointError(f"init_from {stem}: model config {theirs} differs from this run's {ours}")
+    if model.geometry is not None and meta["config"].get("geometry", "none") == "none":
+        # Adding mask geometry to an encoder trained without it: every other weight carries
+        # over, the new embedding starts from its initialisation.
+        state = {**{k: v for k, v in model.state_dict().items() if k.startswith("geometry.")}, **state}
     check_state_dict(model, state)
     model.load_state_dict(state)
     return meta["model_id"]
