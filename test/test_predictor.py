@@ -169,6 +169,32 @@ def test_short_training_run_saves_and_resumes(tmp_path):
     assert log[0].startswith("step,wall_s") and len(log) > 3
 
 
+def test_control_normalization_is_fit_on_train_saved_and_equivalent_to_scaled_inputs(tmp_path):
+    from c3jepa_ros.data.token_windows import control_statistics
+    from c3jepa_ros.train.predictor import DEFAULTS, train
+
+    assert not PredictorConfig().normalize_controls  # checkpoints without it keep their layout
+    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in DEFAULTS.items()}
+    cfg["model"] = {**SMALL.to_dict(), "normalize_controls": True}
+    cfg["data"].update(synthetic=True, synthetic_recordings=6, synthetic_length=24, stride=2)
+    cfg["train"].update(epochs=1, batch_size=16, num_threads=1, device="cpu", warmup_steps=1, unroll_steps=0)
+    cfg.update(out=str(tmp_path / "p"), run_dir=str(tmp_path / "run"))
+    train(cfg)
+    m = load_predictor(tmp_path / "p", expected_encoder_id="synthetic")
+    train_recs = [r for r in synthetic_recordings(n=6, length=24) if r.split == "train"]
+    mean, std = control_statistics(train_recs)
+    assert torch.allclose(m.ctrl_mean, mean, atol=1e-5) and torch.allclose(m.ctrl_scale, std.clamp_min(1e-3), atol=1e-5)
+    # The same model without normalisation, fed pre-standardised controls, predicts the same.
+    plain = ControlPredictor(PredictorConfig(**{**m.config.to_dict(), "normalize_controls": False})).eval()
+    plain.load_state_dict({k: v for k, v in m.state_dict().items() if not k.startswith("ctrl_mean")
+                           and not k.startswith("ctrl_scale")})
+    s, c = _window()
+    c = c.clamp(-1, 1)
+    assert torch.allclose(m(s, c), plain(s, (c - m.ctrl_mean) / m.ctrl_scale), atol=1e-5)
+    with pytest.raises(ValueError, match="normalize_controls"):
+        plain.set_control_normalization(mean, std)
+
+
 def test_early_stopping_after_patience_epochs_without_a_new_best(tmp_path):
     from c3jepa_ros.train.predictor import DEFAULTS, train
 

@@ -245,6 +245,12 @@ def token_statistics(recs: list[TokenRecording]) -> tuple[torch.Tensor, torch.Te
     return torch.from_numpy(mean.astype(np.float32)), torch.from_numpy(scale.astype(np.float32)[:, None])
 
 
+def control_statistics(recs: list[TokenRecording]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel mean [18] and standard deviation [18] of the commands over all states of ``recs``."""
+    allc = np.concatenate([r.controls for r in recs], axis=0)  # [N, 18]
+    return torch.from_numpy(allc.mean(0).astype(np.float32)), torch.from_numpy(allc.std(0).astype(np.float32))
+
+
 class WindowDataset(Dataset):
     """Every window of ``length`` consecutive states: (states [L, 5, 128], ctrl [L, 18])."""
 

@@ -53,6 +53,10 @@ class PredictorConfig:
     ctrl_hidden: int = 128
     history: int = 4
     future: int = 12
+    # Standardise each control channel by train-set statistics before the control MLP. The
+    # thruster commands vary ~8x less than the gripper's (std 0.08-0.14 against 0.25-0.86),
+    # and without it the trained predictors left the thrusters unused (PREDICTOR.md).
+    normalize_controls: bool = False
 
     @property
     def max_frames(self) -> int:
@@ -197,6 +201,9 @@ class ControlPredictor(nn.Module):
         # from training data by the trainer and saved with the weights.
         self.register_buffer("token_mean", torch.zeros(c.n_tokens, c.token_dim))  # [K, D]
         self.register_buffer("token_scale", torch.ones(c.n_tokens, 1))  # [K, 1]
+        if c.normalize_controls:
+            self.register_buffer("ctrl_mean", torch.zeros(c.ctrl_dim))  # [C]
+            self.register_buffer("ctrl_scale", torch.ones(c.ctrl_dim))  # [C]
         self.last_clipped = 0  # control values clipped by the last call (reported, not silent)
         self.model_id, self.encoder_model_id = "untrained", ""  # set by save/load_predictor
 
@@ -219,13 +226,25 @@ class ControlPredictor(nn.Module):
         self.token_mean.copy_(mean.reshape_as(self.token_mean))
         self.token_scale.copy_(scale.reshape_as(self.token_scale).clamp_min(1e-6))
 
+    def set_control_normalization(self, mean: Tensor, scale: Tensor) -> None:
+        if not self.config.normalize_controls:
+            raise ValueError("set_control_normalization needs a predictor built with normalize_controls")
+        self.ctrl_mean.copy_(mean.reshape_as(self.ctrl_mean))
+        self.ctrl_scale.copy_(scale.reshape_as(self.ctrl_scale).clamp_min(1e-3))
+
+    def control_condition(self, ctrl: Tensor) -> Tensor:
+        """Controls [..., C] in command units (already clipped to [-1, 1]) -> conditioning [..., W]."""
+        if self.config.normalize_controls:
+            ctrl = (ctrl - self.ctrl_mean) / self.ctrl_scale  # [..., C]
+        return self.ctrl_mlp(ctrl)  # [..., W]
+
     def _embed(self, x_norm: Tensor, ctrl: Tensor, t0: int) -> tuple[Tensor, Tensor]:
         """x_norm [B, T, K, D], ctrl [B, T, C] for frames t0..t0+T -> tokens [B, T*K, W], cond [B, T, W]."""
         B, T, K, _ = x_norm.shape
         if t0 + T > self.config.max_frames:
             raise ValueError(f"frames {t0}..{t0 + T} exceed the model's {self.config.max_frames}-frame window")
         x = self.in_proj(x_norm) + self.type_emb + self.time_emb[t0:t0 + T, None]  # [B, T, K, W]
-        return x.reshape(B, T * K, -1), self.ctrl_mlp(ctrl)  # [B, T*K, W], [B, T, W]
+        return x.reshape(B, T * K, -1), self.control_condition(ctrl)  # [B, T*K, W], [B, T, W]
 
     def _head(self, h: Tensor, cond: Tensor, base_norm: Tensor) -> Tensor:
         """Transformer output -> next-state prediction (raw token space), residual on base."""
@@ -337,7 +356,7 @@ class ControlPredictor(nn.Module):
                 kv[:, :, :, :, :P] = prefix_kv[:, :, :, None]  # [2, B, h, N, P, dh]
         # The plan's controls are known up front: one GEMM gives every block's (and the head's)
         # modulation for all steps, [B, N, F, depth*6W + 2W].
-        cond = self.ctrl_mlp(fut)  # [B, N, F, W]
+        cond = self.control_condition(fut)  # [B, N, F, W]
         weight = torch.cat([blk.ada[1].weight for blk in self.blocks] + [self.final.ada[1].weight])
         bias = torch.cat([blk.ada[1].bias + blk._one for blk in self.blocks] + [self.final.ada[1].bias])
         mods = F.linear(F.silu(cond), weight, bias)

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, load_token_recordings,
+from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, control_statistics, load_token_recordings,
                                            synthetic_recordings, token_statistics, tokens_encoder_id)
 from c3jepa_ros.model.predictor import (ControlPredictor, PredictorConfig, count_parameters, load_predictor,
                                         predictor_loss, save_predictor)
@@ -175,6 +175,8 @@ def train(cfg: dict, resume: bool = False) -> dict:
             raise TokenDataError(f"init_from {cfg['init_from']} was trained on encoder {enc_init!r}, tokens are {enc!r}")
     else:
         model.set_normalization(*token_statistics(train_recs))
+        if mconf.normalize_controls:
+            model.set_control_normalization(*control_statistics(train_recs))
     model.to(ctx.device)
     step_mod = common.wrap_ddp(TrainStep(model, tc), ctx)
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc["weight_decay"])
