@@ -1,13 +1,13 @@
-# The shipped encoder plus each bound object's per-view mask geometry in its token
+# The previous shipped encoder 810d2ada plus each bound object's per-view mask geometry in its token
 # (model.geometry: moments, model/geometry.py), fine-tuned on the release's train split.
-# Every other weight starts from the shipped encoder; same paper loss weights.
+# Every other weight starts from that encoder; same paper loss weights.
 # 1 000 steps, 2 threads (about 13 min here).
 # c3jepa train encoder --config params/encoder_geometry.yaml [--resume]
 arm: full
 release: /work/data/release
 features: /work/data/features-anchored
 backbone: {kind: small, checkpoint: c3jepa_ros/checkpoints/backbone}
-init_from: c3jepa_ros/checkpoints/encoder
+init_from: out/encoder_810d2ada/encoder   # the previous shipped encoder 810d2ada (RESULTS.md, "Reproducing")
 model: {fusion: xattn, heads: 8, num_slots: 6, slot_dim: 256, token_dim: 128, iters: 2, first_iters: 3, identity: argmax,
         geometry: moments}
 losses: {feat: 1.0, bind: 1.0, merge: 1.0, timesim: 0.10, vis: 0.20, sigreg: 0.03}

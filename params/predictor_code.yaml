@@ -1,6 +1,7 @@
-# Predictor on the tokens of the geometry-code encoder (params/encoder_code.yaml), from
-# scratch, on the release plus the open-loop excitation release (sim/excitation.py), with
-# the shipped predictor's recipe (params/predictor_release.yaml).
+# The shipped predictor: on the tokens of the geometry-code encoder (params/encoder_code.yaml),
+# from scratch, on the release plus the open-loop excitation release (sim/excitation.py), with
+# the previous shipped predictor's recipe (params/predictor_release.yaml) plus per-channel
+# control standardisation (model.normalize_controls).
 # c3jepa export --checkpoint out/encoder_code/encoder --out c3jepa_ros/checkpoints/encoder
 # c3jepa cache tokens --encoder c3jepa_ros/checkpoints/encoder --release /work/data/release \
 #   --features /work/data/features-anchored --out /work/data/tokens-code --threads 2
