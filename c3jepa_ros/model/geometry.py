@@ -1,15 +1,14 @@
-"""Where a bound object sits in a view, as an embedding added to its per-view token.
+"""Where a bound object sits in a view, as an embedding added to its token.
 
-Slot tokens pooled from translation-equivariant conv features are close to position
-invariant: the shipped encoder's fused target token moves by about nothing when the
-vehicle's thrust moves the target across the image, while the target's slot mask does
-(PREDICTOR.md, "Why the tokens miss the thrust"). Invariant Slot Attention (Biza et al.,
-2023) gives each slot an explicit position and scale read from its attention mask; this
-module does the same for the two bound objects, per view, before cross-view fusion:
+In encoder 810d2ada (no geometry) the fused target token barely follows the image motion
+that the vehicle's thrust gives the target, while the target's slot mask does (+0.013
+against +0.38 R^2 in the front view; ENCODER.md (h)). Invariant Slot Attention (Biza et
+al., 2023) gives each slot an explicit position and scale read from its attention mask;
+this module does the same for the two bound objects, per view:
 
     moments of the object's slot mask over the patch grid (mass, centroid row/column,
     spread row/column) -> Fourier features of the centroid, gated by the mass so an
-    object a view does not see adds nothing -> MLP -> [D] added to the object's token.
+    object a view does not see adds nothing -> an embedding of the token's width.
 
 Two kinds (``model.geometry``):
 
