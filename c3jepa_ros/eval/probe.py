@@ -213,6 +213,8 @@ def stage_representations(encoder_stem: str | Path, feature_dir: str | Path, rec
 
 
 STAGES = ("true_mask_moments", "slot_mask_moments", "per_view_tokens", "fused")
+ROW_KEYS = ("state", "velocity", "controls", "dz")  # what ``anchor_rows`` gives a change probe
+SPLITS = ("train", "val", "test")
 MIN_VIEW_MASS = 0.01  # the target covers at least 1 % of a view's patches in its label mask
 
 
@@ -251,6 +253,26 @@ def target_visibility(feature_dir: str | Path, recs: list[TokenRecording]) -> di
     return out
 
 
+def append_rows(store: dict[str, dict[str, list]], split: str, rows: dict[str, np.ndarray]) -> None:
+    """Collect one recording's ``anchor_rows`` under its split."""
+    by_key = store.setdefault(split, {})
+    for k in ROW_KEYS:
+        by_key.setdefault(k, []).append(rows[k])
+
+
+def control_gain(store: dict[str, dict[str, list]], min_rows: int = 1) -> dict | None:
+    """Collected rows per split -> the change probe with and without the commands and the
+    gain in test R^2; None when a split has fewer than ``min_rows`` anchors."""
+    pooled = {s: {k: np.concatenate(v) for k, v in store.get(s, {}).items()} for s in SPLITS}
+    if any(len(pooled[s].get("dz", ())) < min_rows for s in SPLITS):
+        return None
+    row = {name: ridge_probe(*[(np.concatenate([pooled[s][k] for k in keys], 1), pooled[s]["dz"]) for s in SPLITS])
+           for name, keys in (("state+velocity", ("state", "velocity")),
+                              ("state+velocity+controls", ("state", "velocity", "controls")))}
+    row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
+    return row
+
+
 def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[TokenRecording],
                 stride: int = 2, horizon: int = 12, history: int = 4, channels: str = "all",
                 keep: dict[str, np.ndarray] | None = None) -> dict:
@@ -272,17 +294,13 @@ def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[To
             d.setdefault(key, []).append(arr[::stride])
             rows = anchor_rows(arr, rec.controls[:len(arr)], horizon, history, stride, channels,
                                None if keep is None else keep[rec.id][:len(arr)])
-            c = change.setdefault(key, {}).setdefault(rec.split, {})
-            for k in ("state", "velocity", "controls", "dz"):
-                c.setdefault(k, []).append(rows[k])
+            append_rows(change.setdefault(key, {}), rec.split, rows)
         d.setdefault("r", []).append(rec.rel_pos[::stride][: len(reps["fused"][::stride])])
         for key in ("true_mask_moments", "slot_mask_moments"):
             per_view = target_centroid_rows(reps[key], reps["true_mask_moments"], rec.controls, horizon, history,
                                             stride, channels)
             for v, rows in enumerate(per_view):
-                c = centroid.setdefault((key, v), {}).setdefault(rec.split, {})
-                for k in ("state", "velocity", "controls", "dz"):
-                    c.setdefault(k, []).append(rows[k])
+                append_rows(centroid.setdefault((key, v), {}), rec.split, rows)
     data = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in splits.items()}
     ok = {s: np.isfinite(d["r"]).all(1) for s, d in data.items()}
     parts = lambda key: [(data[s][key][ok[s]], data[s]["r"][ok[s]]) for s in ("train", "val", "test")]  # noqa: E731
@@ -293,22 +311,16 @@ def stage_probe(encoder_stem: str | Path, feature_dir: str | Path, recs: list[To
         res[key] = ridge_probe(*parts(key))
     res["change"] = {"channels": channels, "horizon_states": horizon}
     for key in STAGES:
-        cd = {s: {k: np.concatenate(v) for k, v in d.items()} for s, d in change[key].items()}
-        row = {name: ridge_probe(*[(np.concatenate([cd[s][k] for k in keys], 1), cd[s]["dz"])
-                                   for s in ("train", "val", "test")])
-               for name, keys in (("state+velocity", ("state", "velocity")),
-                                  ("state+velocity+controls", ("state", "velocity", "controls")))}
-        row["control_gain_r2"] = row["state+velocity+controls"]["test_r2"] - row["state+velocity"]["test_r2"]
-        res["change"][key] = row
+        res["change"][key] = control_gain(change[key])
     res["target_centroid_by_view"] = {}
     for (key, v), by_split in sorted(centroid.items()):
-        cd = {s: {k: np.concatenate(vals) for k, vals in d.items()} for s, d in by_split.items()}
-        entry = {"camera": enc.cameras[v], "test_anchors": int(len(cd.get("test", {}).get("dz", [])))}
-        if all(len(cd.get(s, {}).get("dz", [])) >= 10 for s in ("train", "val", "test")):
-            base, full = (ridge_probe(*[(np.concatenate([cd[s][k] for k in keys], 1), cd[s]["dz"])
-                                        for s in ("train", "val", "test")])["test_r2"]
-                          for keys in (("state", "velocity"), ("state", "velocity", "controls")))
-            entry.update(state_velocity_r2=base, with_controls_r2=full, control_gain_r2=full - base)
+        entry = {"camera": enc.cameras[v],
+                 "test_anchors": int(sum(len(a) for a in by_split.get("test", {}).get("dz", [])))}
+        row = control_gain(by_split, min_rows=10)
+        if row is not None:
+            entry.update(state_velocity_r2=row["state+velocity"]["test_r2"],
+                         with_controls_r2=row["state+velocity+controls"]["test_r2"],
+                         control_gain_r2=row["control_gain_r2"])
         res["target_centroid_by_view"].setdefault(key, []).append(entry)
     return res
 
