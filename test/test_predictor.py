@@ -323,6 +323,24 @@ def test_training_on_synthetic_system_beats_persistence_and_uses_controls(tmp_pa
     assert res["perturbations"]["mean"]["relative_increase"] > 1.0
 
 
+def test_readout_reports_the_perfect_predictor_floor_beside_the_check():
+    from c3jepa_ros.eval.predictor import evaluate
+
+    recs = synthetic_recordings(12, 60, seed=0)
+    model = ControlPredictor(SMALL)  # untrained: exactly persistence
+    model.model_id, model.encoder_model_id = "untrained", "synthetic"
+    res = evaluate(model, [r for r in recs if r.split == "test"], [r for r in recs if r.split == "train"],
+                   stride=8, n_boot=50)
+    ro = res["readout"]
+    assert ro["recorded_vs_persistence"]["ratio"]["mean"] == pytest.approx(1.0, abs=1e-6)
+    # the synthetic tokens are linear in the relative position: the true future reads out almost exactly
+    floor = ro["encoded_future_vs_persistence"]["ratio"]
+    assert floor["mean"] < 0.3 and floor["hi"] < 1.0
+    assert ro["terminal_motion_error_cm"]["encoded_future"]["mean"] < ro["terminal_motion_error_cm"]["recorded"]["mean"]
+    check = res["targets"]["readout_terminal_ratio_le_0.70_ci_below_1"]
+    assert check["perfect_predictor_ratio"] == floor and check["pass"] is False
+
+
 def test_bench_predictor_reports_latency_flops_and_memory():
     from c3jepa_ros.eval.bench_predictor import run
 

@@ -12,7 +12,9 @@ training), with recording-level bootstrap 95% CIs (:mod:`c3jepa_ros.eval.stats`)
 - a frozen ridge readout (:mod:`c3jepa_ros.eval.readout`, fit on train recordings only) from
   tokens to the privileged target-gripper relative position; the terminal relative-motion
   error ``|(R(z_hat_T) - R(z_0)) - (r_T - r_0)|`` in cm (readout motion against true motion,
-  so the readout's static bias cancels; persistence predicts no motion), per behaviour;
+  so the readout's static bias cancels; persistence predicts no motion), per behaviour; the
+  same error for the true future tokens (``encoded_future``: a perfect predictor) gives the
+  floor that the readout and the encoder leave, reported beside the 0.70 check;
 - direction cosine between predicted and true displacement of the target token, with
   recorded and with zeroed control, by anchor phase group (approach, grasp/contact);
 - history perturbations with the future left unchanged: train-mean token, a distant window
@@ -186,8 +188,10 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
         ro = RidgeReadout().fit(tr_tok[sel], tr_rel[sel], tr_g[sel])
         r0 = ro.predict(anchor)  # [W, 3]
         true_motion = win["rel"][:, H:] - win["rel"][:, H - 1:H]  # [W, F, 3]
+        # "encoded_future": the readout of the true future tokens, i.e. a perfect predictor. It
+        # is the floor this readout and encoder allow, whatever the predictor does.
         motion_err = {k: 100 * np.linalg.norm(ro.predict(p) - r0[:, None] - true_motion, axis=-1)
-                      for k, p in preds.items()}  # cm [W, F]
+                      for k, p in {**preds, "encoded_future": true}.items()}  # cm [W, F]
         ok = np.isfinite(true_motion).all(axis=(1, 2))
         by_beh = {}
         for b in sorted(set(win["behaviour"])):
@@ -201,6 +205,10 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
             "terminal_motion_error_cm": {k: boot(e[ok, -1]) for k, e in motion_err.items()},
             "by_horizon_cm": {k: [float(e[ok, h].mean()) for h in range(F)] for k, e in motion_err.items()},
             "recorded_vs_persistence": pair(motion_err["recorded"][ok, -1], motion_err["persistence"][ok, -1], g[ok]),
+            "encoded_future_vs_persistence": pair(motion_err["encoded_future"][ok, -1],
+                                                  motion_err["persistence"][ok, -1], g[ok]),
+            "recorded_vs_encoded_future": pair(motion_err["recorded"][ok, -1], motion_err["encoded_future"][ok, -1],
+                                               g[ok]),
             "zeroed_vs_recorded": pair(motion_err["zeroed"][ok, -1], motion_err["recorded"][ok, -1], g[ok]),
             "shuffled_vs_recorded": pair(motion_err["shuffled"][ok, -1], motion_err["recorded"][ok, -1], g[ok]),
             "zeroed_thrusters_vs_recorded": pair(motion_err["zeroed_thrusters"][ok, -1],
@@ -242,7 +250,10 @@ def _targets(res: dict) -> dict:
     ro = res.get("readout")
     if ro:
         r = ro["recorded_vs_persistence"]["ratio"]
-        t["readout_terminal_ratio_le_0.70_ci_below_1"] = {"ratio": r, "pass": r["mean"] <= 0.70 and r["hi"] < 1.0}
+        # the ceiling is reported beside the check: below it no predictor can pass with this readout
+        t["readout_terminal_ratio_le_0.70_ci_below_1"] = {
+            "ratio": r, "pass": r["mean"] <= 0.70 and r["hi"] < 1.0,
+            "perfect_predictor_ratio": ro["encoded_future_vs_persistence"]["ratio"]}
     lat = res["rollout_latent_mse"]
     for k in ("zeroed", "shuffled"):
         d = lat[f"{k}_vs_recorded"]["diff"]
