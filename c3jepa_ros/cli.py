@@ -23,6 +23,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("sim", "release"): ("c3jepa_ros.sim.release", "record a simulated release with manifest and splits"),
     ("sim", "preview"): ("c3jepa_ros.sim.preview", "contact sheet PNG of a recording"),
     ("sim", "live"): ("c3jepa_ros.nodes.sim_node", "run the simulator live on the ROS graph"),
+    ("sim", "branches"): ("c3jepa_ros.sim.branches", "counterfactual branches: several command sequences per state"),
     ("sim", "anchors"): ("c3jepa_ros.sim.anchors", "propose weak anchor masks by clustering patch features"),
     ("cache", "features"): ("c3jepa_ros.data.cache", "cache frozen backbone features of a release"),
     ("cache", "tokens"): ("c3jepa_ros.data.cache", "cache an encoder's OCPD tokens of a release"),

@@ -22,6 +22,7 @@ import hashlib
 import json
 import logging
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -166,6 +167,46 @@ def load_token_recordings(tokens_dir: str | Path, release_dir: str | Path,
     ids = {r.encoder_model_id for r in out}
     if len(ids) > 1:
         raise TokenDataError(f"token caches in {tokens_dir} come from several encoders: {sorted(ids)}")
+    return out
+
+
+def load_branch_recordings(path: str | Path, splits: tuple[str, ...] = ("train", "val"),
+                           val_every: int = 10) -> list[TokenRecording]:
+    """Counterfactual branches (``c3jepa sim branches``, format in ``sim/branches.py``) as
+    recordings of ``history + horizon`` states, one per branch.
+
+    Branches of one group share their history, so a group is the split unit (group i is
+    ``val`` when ``i % val_every == 0``), like a recording of a release. Controls follow
+    CONVENTIONS.md: the history's commands, then the branch's (its first acts from the last
+    history state); the last state's command is the branch's last, held (zero-order hold)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TokenDataError(f"branch file {path} does not exist (c3jepa sim branches --out {path})")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arr = {k: z[k] for k in ("hist_tokens", "hist_ctrl", "branch_ctrl", "branch_tokens", "hist_rel",
+                                     "branch_rel")}
+            enc = str(z["encoder_model_id"])
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise TokenDataError(f"branch file {path} is unreadable or incomplete: {exc}") from exc
+    G, H = arr["hist_tokens"].shape[:2]
+    if arr["branch_tokens"].shape[:1] != (G,) or arr["branch_tokens"].shape[2] != arr["branch_ctrl"].shape[2]:
+        raise TokenDataError(f"branch file {path}: branch_tokens {arr['branch_tokens'].shape} do not match "
+                             f"branch_ctrl {arr['branch_ctrl'].shape} / {G} groups")
+    out = []
+    for g in range(G):
+        split = "val" if g % val_every == 0 else "train"
+        if split not in splits:
+            continue
+        for b in range(arr["branch_tokens"].shape[1]):
+            seq = arr["branch_ctrl"][g, b]  # [F, 18]
+            tokens = np.concatenate([arr["hist_tokens"][g], arr["branch_tokens"][g, b]]).astype(np.float32)
+            controls = np.concatenate([arr["hist_ctrl"][g], seq, seq[-1:]]).astype(np.float32)  # [H + F, 18]
+            rel = np.concatenate([arr["hist_rel"][g], arr["branch_rel"][g, b]]).astype(np.float32)
+            out.append(TokenRecording(f"{path.stem}/g{g:05d}b{b}", tokens, controls, split, "branch", rel,
+                                      ["branch"] * len(tokens), enc))
+    if not out:
+        raise TokenDataError(f"branch file {path} has no groups in splits {splits}")
     return out
 
 

@@ -36,8 +36,9 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, control_statistics, load_token_recordings,
-                                           synthetic_recordings, token_statistics, tokens_encoder_id)
+from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, control_statistics, load_branch_recordings,
+                                           load_token_recordings, synthetic_recordings, token_statistics,
+                                           tokens_encoder_id)
 from c3jepa_ros.model.predictor import (ControlPredictor, PredictorConfig, count_parameters, load_predictor,
                                         predictor_loss, save_predictor)
 from c3jepa_ros.train import common
@@ -116,17 +117,26 @@ def _recordings(cfg: dict):
     if not enc:
         raise TokenDataError(f"cannot tell which encoder wrote {d['tokens_dir']}: no model id in the npz files, "
                              f"meta.json or READY; set data.encoder_model_id")
-    for src in d["extra_sources"]:  # more releases, each with its own recording-disjoint splits
-        if not isinstance(src, dict) or not src.get("tokens_dir") or not src.get("release_dir"):
-            raise TokenDataError(f"data.extra_sources entries need tokens_dir and release_dir, got {src!r}")
-        more = load_token_recordings(src["tokens_dir"], src["release_dir"], ("train", "val"))
-        other = {r.encoder_model_id or tokens_encoder_id(src["tokens_dir"]) for r in more}
+    for src in d["extra_sources"]:  # more releases (or branch files), each with its own disjoint splits
+        if isinstance(src, dict) and src.get("branches"):
+            more = load_branch_recordings(src["branches"])
+            name = src["branches"]
+        elif isinstance(src, dict) and src.get("tokens_dir") and src.get("release_dir"):
+            more = load_token_recordings(src["tokens_dir"], src["release_dir"], ("train", "val"))
+            name = src["tokens_dir"]
+            for r in more:  # recording ids restart in every release: qualify them with the release's name
+                r.id = f"{Path(src['release_dir']).name}/{r.id}"
+        else:
+            raise TokenDataError(f"data.extra_sources entries need tokens_dir and release_dir, or branches; "
+                                 f"got {src!r}")
+        other = {r.encoder_model_id or (tokens_encoder_id(src["tokens_dir"]) if src.get("tokens_dir") else "")
+                 for r in more}
         if other != {enc}:
-            raise TokenDataError(f"{src['tokens_dir']} holds tokens of encoder(s) {sorted(other)}, "
-                                 f"the main source's are {enc!r}")
-        for r in more:  # recording ids restart in every release: qualify them with the release's name
-            r.id = f"{Path(src['release_dir']).name}/{r.id}"
-        recs += more
+            raise TokenDataError(f"{name} holds tokens of encoder(s) {sorted(other)}, the main source's are {enc!r}")
+        repeat = int(src.get("repeat", 1))  # oversample a small source's train recordings
+        if repeat < 1:
+            raise TokenDataError(f"data.extra_sources repeat must be >= 1, got {repeat}")
+        recs += more + [r for r in more if r.split == "train"] * (repeat - 1)
     return recs, enc
 
 
