@@ -10,6 +10,9 @@ encoded camera set at the reference's real endpoint. Ground truth for a candidat
 distance of its real terminal vehicle pose (relative to the target) to the reference's
 (position in m plus 0.5 m per rad of yaw). The world model ranks the four candidates by
 the latent distance of their predicted terminal target and gripper tokens to the goal.
+The candidates' first command acts from the last encoded history state, as the predictor
+assumes (``sim.branches.encode_history``; the versions before it stepped the simulator once
+more under the last history command first, a one-step offset, RESULTS.md).
 
 Reported, with bootstrap 95% CIs over groups (each group is its own scene seed, disjoint
 from every release seed): top-1 rate (model picks the truly best candidate), mean regret
@@ -46,11 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _pulse_commands(rng: np.random.Generator) -> np.ndarray:
     """One random body-frame motion pulse as 18-channel commands [18]."""
+    from c3jepa_ros.sim.branches import REST_GRIPPER
     from c3jepa_ros.sim.excitation import pulse_thrusters
 
     cmd = np.zeros(18)
     cmd[:12] = pulse_thrusters(rng)  # full strength
-    cmd[12:] = [-1, 0, -1, -1, -1, 0]  # gripper held retracted and open (the reset pose)
+    cmd[12:] = REST_GRIPPER  # gripper held retracted and open (the reset pose)
     return cmd
 
 
@@ -76,6 +80,7 @@ def run_group(encoder: Any, predictor: Any, group: int, base_seed: int, image_si
     """One matched-endpoint group: real endpoints, goal, predicted and encoded rankings."""
     import torch
 
+    from c3jepa_ros.sim.branches import approach_start, encode_history, rest_command, run_branch
     from c3jepa_ros.sim.world import SimWorld
 
     seed = GROUP_SEED_OFFSET + base_seed * 1000 + group
@@ -83,50 +88,27 @@ def run_group(encoder: Any, predictor: Any, group: int, base_seed: int, image_si
     world = SimWorld(seed=seed, image_size=image_size)
     try:
         world.reset()
-        target = world.poses()["target"][:3]
-        bearing = rng.uniform(-np.pi, np.pi)
-        distance = rng.uniform(1.6, 3.0)
-        start = target + np.array([distance * np.cos(bearing), distance * np.sin(bearing), 0.0])
-        start[2] = target[2] + rng.uniform(1.0, 1.8)
-        world.set_vehicle_pose(start, bearing + np.pi + rng.normal(0, 0.3))  # roughly facing the target
-        rest = np.zeros(18)
-        rest[12:] = [-1, 0, -1, -1, -1, 0]
-        # History: four encoded states under small recorded commands.
-        slot_state = encoder.init_state()
-        hist_states, hist_ctrl = [], []
-        for _ in range(predictor.history):
-            cmd = rest.copy()
-            cmd[:12] = np.clip(rng.normal(0, 0.08, 12), -1, 1)
-            frames = world.render()
-            tokens, _, _, slot_state = encoder.step(frames.rgb, np.ones(len(frames.rgb), bool), slot_state)
-            hist_states.append(np.asarray(tokens, np.float32))
-            hist_ctrl.append(cmd.astype(np.float32))
-            world.step(cmd)
-        # The last history command is the one in force at the last state; the plan replaces it.
+        approach_start(world, rng)
+        # History: four encoded states under small commands; the plan acts from the last one.
+        hist_states, hist_ctrl, _, slot_state = encode_history(world, encoder, rng, predictor.history)
         start_state = world.get_state()
         pulse = _pulse_commands(rng)
         onsets = rng.choice(ONSETS, size=5, replace=False)
-        sequences = [_sequence(pulse, int(o), rest) for o in onsets]  # [5] x [F, 18]; 0 = reference
+        sequences = [_sequence(pulse, int(o), rest_command()) for o in onsets]  # [5] x [F, 18]; 0 = reference
         endpoints, end_tokens = [], []
         for seq in sequences:
-            world.set_state(start_state)
-            branch_slots = slot_state
-            for k in range(HORIZON):
-                world.step(seq[k])
-                if k >= HORIZON - 3:  # encode the last steps so the slots are warmed on the endpoint
-                    frames = world.render()
-                    tokens, _, _, branch_slots = encoder.step(frames.rgb, np.ones(len(frames.rgb), bool),
-                                                              branch_slots)
+            # encode the last steps so the slots are warmed on the endpoint
+            tokens, _ = run_branch(world, encoder, start_state, slot_state, seq, encode_from=HORIZON - 3)
             endpoints.append(_relative_pose(world))
-            end_tokens.append(np.asarray(tokens, np.float32))
+            end_tokens.append(tokens[-1])
     finally:
         world.close()
     goal = end_tokens[0]  # [5, D] encoded reference endpoint
     true_dist = np.array([_pose_distance(endpoints[c], endpoints[0]) for c in range(1, 5)])  # [4]
     cand = np.stack(sequences[1:]).astype(np.float32)  # [4, F, 18]
     shuffled = np.stack([c[rng.permutation(HORIZON)] for c in cand])  # [4, F, 18] timing destroyed
-    hist = torch.from_numpy(np.stack(hist_states))[None]  # [1, H, 5, D]
-    hist_c = torch.from_numpy(np.stack(hist_ctrl))[None]  # [1, H, 18]
+    hist = torch.from_numpy(hist_states)[None]  # [1, H, 5, D]
+    hist_c = torch.from_numpy(hist_ctrl)[None]  # [1, H, 18]
     with torch.no_grad():
         pred = predictor.rollout(hist, hist_c, torch.from_numpy(np.stack([cand, shuffled]))[None].flatten(1, 2))
     pred = pred[0].reshape(2, 4, HORIZON, *goal.shape).numpy()  # [2, 4, F, 5, D]
