@@ -34,6 +34,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("eval", "anchors"): ("c3jepa_ros.eval.anchors", "weak anchors' own group Dice at several patch grids"),
     ("eval", "predictor"): ("c3jepa_ros.eval.predictor", "prediction and rollout evidence"),
     ("eval", "probe"): ("c3jepa_ros.eval.probe", "do the tokens carry control-driven change (ridge / MLP probes)"),
+    ("eval", "branches"): ("c3jepa_ros.eval.branches", "does the predictor tell apart futures that differ only in commands"),
     ("eval", "ranking"): ("c3jepa_ros.eval.ranking", "matched-endpoint ranking diagnostic"),
     ("bench", "sim"): ("c3jepa_ros.sim.bench", "simulator frames per second"),
     ("bench", "encoder"): ("c3jepa_ros.eval.bench_encoder", "encoder rate and latency"),

@@ -152,3 +152,38 @@ def test_trainer_takes_branch_files_as_a_source_with_repeat(tmp_path, sample_bag
     _write(path, G=12, enc="encZ")
     with pytest.raises(TokenDataError, match="encZ"):
         _recordings(cfg)
+
+
+def test_branch_scores_separate_a_perfect_model_from_one_that_ignores_commands():
+    from c3jepa_ros.eval.branches import branch_scores
+
+    rng = np.random.default_rng(0)
+    true = rng.normal(size=(6, 4, 2, 16))  # [G, B, k, D]
+    perfect = branch_scores(true, true)
+    np.testing.assert_allclose(perfect["top1"], 1.0)
+    np.testing.assert_allclose(perfect["explained"], 1.0)
+    np.testing.assert_allclose(perfect["spread_ratio"], 1.0)
+    blind = branch_scores(np.repeat(true.mean(1, keepdims=True), 4, axis=1), true)  # same prediction for all
+    np.testing.assert_allclose(blind["explained"], 0.0, atol=1e-12)
+    np.testing.assert_allclose(blind["spread_ratio"], 0.0)
+    wrong = branch_scores(true[:, ::-1], true)  # right spread, wrong branches
+    assert (wrong["explained"] < 0).all() and (wrong["top1"] < 0.5).all()
+
+
+def test_eval_branches_on_a_file_refuses_another_encoder_and_scores_persistence(tmp_path):
+    from c3jepa_ros.eval.branches import evaluate
+    from c3jepa_ros.model.predictor import ControlPredictor, PredictorConfig
+
+    path = tmp_path / "b.npz"
+    _write(path, G=12, B=3)
+    model = ControlPredictor(PredictorConfig(width=32, heads=4, depth=2, ctrl_hidden=32))  # untrained: persistence
+    model.model_id, model.encoder_model_id = "p", "encB"
+    res = evaluate(model, path, n_boot=50)
+    assert res["groups"] == 12 and res["chance_top1"] == pytest.approx(1 / 3)
+    assert res["difference_explained"]["model"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    assert res["spread_ratio"]["model"]["mean"] == pytest.approx(0.0, abs=1e-6)
+    assert res["model_vs_persistence_mse"]["mean"] == pytest.approx(1.0, abs=1e-6)
+    assert evaluate(model, path, n_boot=20, splits=("val",))["groups"] == 2
+    model.encoder_model_id = "other"
+    with pytest.raises(TokenDataError, match="encoder"):
+        evaluate(model, path)

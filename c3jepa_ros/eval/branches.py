@@ -1,0 +1,130 @@
+"""``c3jepa eval branches``: does the predictor tell apart futures that differ only in their commands?
+
+On a counterfactual branch file (``c3jepa sim branches``; use a seed no training file used),
+every group has one history and B command sequences with their real encoded futures. Per
+group, with P_b the predicted and T_b the true terminal state of branch b (target and
+gripper tokens, normalised by the predictor's token statistics, as the MPC cost sees them):
+
+- *branch top-1*: for each branch b as the goal, the model picks the branch whose predicted
+  endpoint is closest to T_b; a hit when it picks b (chance 1/B). The same for rollouts with
+  each branch's commands permuted in time (``shuffled``: same commands, timing destroyed);
+- *difference explained*: 1 - sum |(P_b - P_c) - (T_b - T_c)|^2 / sum |T_b - T_c|^2 over the
+  group's branch pairs: the share of the command-driven spread that the prediction gets
+  right (0 for a model that ignores the commands, negative for a wrong one);
+- *spread ratio*: predicted pairwise spread over the true one (how far the commands move the
+  prediction, whatever the direction);
+- the latent terminal error of the model and of persistence.
+
+Bootstrap 95 % CIs resample groups (a group's branches share their history).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from c3jepa_ros.eval.stats import bootstrap_mean, paired_bootstrap
+
+COST_TOKENS = slice(0, 2)  # target, gripper: what the MPC cost and the ranking compare
+
+
+def _pairwise(x: np.ndarray) -> np.ndarray:
+    """x [G, B, ...] -> differences of all branch pairs b < c, [G, B(B-1)/2, ...]."""
+    B = x.shape[1]
+    i, j = np.triu_indices(B, k=1)
+    return x[:, i] - x[:, j]
+
+
+def branch_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, np.ndarray]:
+    """pred, true [G, B, k, D] terminal cost tokens (normalised) -> per-group scores [G]."""
+    G, B = pred.shape[:2]
+    d = ((pred[:, :, None] - true[:, None]) ** 2).mean(axis=(-1, -2))  # [G, B(pick), B(goal)]
+    top1 = (d.argmin(axis=1) == np.arange(B)[None]).mean(axis=1)  # [G]
+    dp, dt = _pairwise(pred).reshape(G, -1), _pairwise(true).reshape(G, -1)
+    true_spread = (dt ** 2).sum(axis=1)  # [G]
+    explained = 1.0 - ((dp - dt) ** 2).sum(axis=1) / np.maximum(true_spread, 1e-12)
+    spread_ratio = np.sqrt((dp ** 2).sum(axis=1) / np.maximum(true_spread, 1e-12))
+    return {"top1": top1, "explained": explained, "spread_ratio": spread_ratio}
+
+
+def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits: tuple[str, ...] = ("train", "val"),
+             batch: int = 64) -> dict:
+    from c3jepa_ros.data.token_windows import TokenDataError
+    from c3jepa_ros.sim.branches import VAL_EVERY, load_groups
+
+    groups, seeds, enc = load_groups(Path(path))
+    if enc != model.encoder_model_id:
+        raise TokenDataError(f"{path} holds tokens of encoder {enc}, the predictor was trained on "
+                             f"{model.encoder_model_id}")
+    keep = [g for i, g in enumerate(groups) if ("val" if i % VAL_EVERY == 0 else "train") in splits]
+    if not keep:
+        raise TokenDataError(f"{path}: no groups in splits {splits}")
+    H = keep[0]["hist_tokens"].shape[0]
+    if H > model.history:
+        raise TokenDataError(f"{path}: history {H} longer than the predictor's {model.history}")
+    hist = np.stack([g["hist_tokens"] for g in keep])  # [G, H, 5, D]
+    # the command at the last history state is each plan's own first one; rollout() replaces it
+    hist_c = np.stack([np.concatenate([g["hist_ctrl"], g["branch_ctrl"][:1, 0]]) for g in keep])  # [G, H, 18]
+    fut = np.stack([g["branch_ctrl"] for g in keep])  # [G, B, F, 18]
+    true = np.stack([g["branch_tokens"] for g in keep])[:, :, -1]  # [G, B, 5, D] terminal
+    rng = np.random.default_rng(seed)
+    F = fut.shape[2]
+    shuffled = np.stack([[seq[rng.permutation(F)] for seq in g] for g in fut])  # [G, B, F, 18]
+    preds = {}
+    with torch.inference_mode():
+        for name, f in (("model", fut), ("shuffled", shuffled)):
+            out = [model.rollout(torch.from_numpy(hist[i:i + batch]), torch.from_numpy(hist_c[i:i + batch]),
+                                 torch.from_numpy(f[i:i + batch]))[:, :, -1].numpy()
+                   for i in range(0, len(hist), batch)]
+            preds[name] = np.concatenate(out)  # [G, B, 5, D]
+        norm = lambda x: model.normalize(torch.from_numpy(x)).numpy()  # noqa: E731
+    P = {k: norm(v)[:, :, COST_TOKENS] for k, v in preds.items()}
+    T = norm(true)[:, :, COST_TOKENS]
+    persist = np.repeat(norm(hist[:, -1])[:, None, COST_TOKENS], T.shape[1], axis=1)
+    units = np.arange(len(keep))
+    boot = lambda v: bootstrap_mean(v, units, n_boot, seed=seed)  # noqa: E731
+    scores = {k: branch_scores(p, T) for k, p in P.items()}
+    err = {k: ((p - T) ** 2).mean(axis=(1, 2, 3)) for k, p in {**P, "persistence": persist}.items()}  # [G]
+    B = T.shape[1]
+    res = {"file": str(path), "groups": len(keep), "branches": int(B), "splits": list(splits),
+           "model_id": model.model_id, "encoder_model_id": enc, "chance_top1": 1.0 / B,
+           "top1": {k: boot(s["top1"]) for k, s in scores.items()},
+           "difference_explained": {k: boot(s["explained"]) for k, s in scores.items()},
+           "spread_ratio": {k: boot(s["spread_ratio"]) for k, s in scores.items()},
+           "terminal_latent_mse": {k: boot(e) for k, e in err.items()},
+           "model_vs_shuffled_top1": paired_bootstrap(scores["model"]["top1"], scores["shuffled"]["top1"], units,
+                                                      n_boot, seed=seed)["diff"],
+           "model_vs_persistence_mse": paired_bootstrap(err["model"], err["persistence"], units, n_boot,
+                                                        seed=seed)["ratio"]}
+    return res
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--branches", required=True, help="branch file from c3jepa sim branches (an unseen seed)")
+    parser.add_argument("--predictor", default="", help="predictor checkpoint stem (default: shipped)")
+    parser.add_argument("--splits", default="train,val", help="which of the file's groups to use")
+    parser.add_argument("--n-boot", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--json", default="", help="write the result here")
+
+
+def main(args: argparse.Namespace) -> int:
+    from c3jepa_ros.checkpoints import default_stem
+    from c3jepa_ros.model.predictor import load_predictor
+
+    torch.set_num_threads(args.threads)
+    model = load_predictor(args.predictor or default_stem("predictor"))
+    res = evaluate(model, args.branches, args.n_boot, args.seed, tuple(s for s in args.splits.split(",") if s))
+    res["command"] = (f"c3jepa eval branches --branches {args.branches} --splits {args.splits} --seed {args.seed}"
+                      + (f" --predictor {args.predictor}" if args.predictor else ""))
+    print(json.dumps({k: res[k] for k in ("groups", "chance_top1", "top1", "difference_explained", "spread_ratio",
+                                          "model_vs_persistence_mse")}, indent=1))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
+    return 0
