@@ -76,6 +76,26 @@ def test_cached_rollout_with_broadcast_prefix_matches_no_cache(history):
     assert torch.allclose(one[0, 0], cached[1, 3], atol=1e-5)
 
 
+@pytest.mark.parametrize("history", [1, 4])
+def test_differentiable_rollout_matches_the_cached_one_and_carries_gradients(history):
+    m = _perturbed(SMALL)
+    s, c = _window()
+    hist_s, hist_c = s[:, 4 - history:4], c[:, 4 - history:4]
+    fut = c[:, 3:15]  # [B, 12, 18]
+    ref = m.rollout(hist_s, hist_c, fut[:, None])[:, 0]  # [B, 12, 5, 128]
+    m.train()
+    m.blocks[0].drop.p = 0.0  # SMALL has no dropout; keep the comparison exact either way
+    hist_s = hist_s.clone().requires_grad_(True)
+    diff = m.rollout_differentiable(hist_s, hist_c[:, :history - 1], fut)
+    assert diff.shape == ref.shape
+    assert torch.allclose(diff, ref, atol=1e-4)
+    diff[:, -1].pow(2).sum().backward()
+    # the 12th step's loss reaches the control MLP and the history through all earlier steps
+    assert m.ctrl_mlp[0].weight.grad.abs().sum() > 0 and hist_s.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="exceed"):
+        m.rollout_differentiable(hist_s, hist_c[:, :history - 1], torch.zeros(2, 13, 18))
+
+
 def test_long_rollout_reanchors_and_matches_no_cache():
     m = _perturbed(SMALL)
     s, c = _window()

@@ -118,11 +118,13 @@ class AdaLNBlock(nn.Module):
         """Per-frame condition [B, T, W] -> [B, T, 6W]: shift, 1 + scale, gate (x2)."""
         return self.ada(cond) + self._one
 
-    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None, kv_out: Tensor | None = None) -> Tensor:
+    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None, kv_out: Tensor | None = None,
+                return_kv: bool = False) -> Tensor | tuple[Tensor, Tensor, Tensor]:
         """x [B, T*K, W] (K tokens per frame), mod = self.modulation(frame condition) [B, T, 6W].
 
         The modulation is per frame (computed once for the frame's K tokens). With ``kv_out``
-        ([2, B, h, T*K, dh]) the keys and values are also written there, for later decode steps."""
+        ([2, B, h, T*K, dh]) the keys and values are also written there, for later decode steps;
+        with ``return_kv`` they are returned, (x, k, v) with k, v [B, h, T*K, dh] (differentiable)."""
         B, L, W = x.shape
         T = mod.shape[1]
         sh1, sc1, g1, sh2, sc2, g2 = mod[:, :, None].chunk(6, dim=-1)  # 6 x [B, T, 1, W]
@@ -134,7 +136,23 @@ class AdaLNBlock(nn.Module):
         a = self.drop(self.proj(a.transpose(1, 2).reshape(B, L, W))).view(B, T, -1, W)  # [B, T, K, W]
         x = torch.addcmul(x.view(B, T, -1, W), g1, a)  # [B, T, K, W]
         h = torch.addcmul(sh2, self.norm2(x), sc2).view(B, L, W)
-        return torch.addcmul(x, g2, self.mlp(h).view(B, T, -1, W)).view(B, L, W)
+        out = torch.addcmul(x, g2, self.mlp(h).view(B, T, -1, W)).view(B, L, W)
+        return (out, qkv[1], qkv[2]) if return_kv else out
+
+    def decode_step(self, x: Tensor, mod: Tensor, k_prev: Tensor, v_prev: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Differentiable rollout step (training): the new frame's tokens x [B, K, W] with their
+        modulation mod [B, 1, 6W] attend to the earlier frames' keys/values k_prev, v_prev
+        [B, h, L, dh] and to themselves -> (x' [B, K, W], k, v [B, h, L+K, dh]). No in-place
+        cache writes, so autograd can follow every step; ``decode`` is the inference twin."""
+        B, K, W = x.shape
+        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [B, 1, W]
+        h = torch.addcmul(sh1, self.norm1(x), sc1)
+        q, k, v = self.qkv(h).view(B, K, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4)  # 3 x [B, h, K, dh]
+        k, v = torch.cat([k_prev, k], dim=2), torch.cat([v_prev, v], dim=2)  # [B, h, L+K, dh]
+        a = F.scaled_dot_product_attention(q, k, v)  # the new frame sees every earlier frame and itself
+        x = torch.addcmul(x, g1, self.drop(self.proj(a.transpose(1, 2).reshape(B, K, W))))
+        h = torch.addcmul(sh2, self.norm2(x), sc2)
+        return torch.addcmul(x, g2, self.mlp(h)), k, v
 
     def decode(self, x: Tensor, mod: Tensor, kv: Tensor, pos: int) -> Tensor:
         """One rollout step for the new frame of every candidate (inference only).
@@ -318,6 +336,43 @@ class ControlPredictor(nn.Module):
             rem = rem[:, :, k:].reshape(b * n, 1, -1, C)
         self.last_clipped = n1 + n2
         return torch.cat(pieces, dim=2)
+
+    def rollout_differentiable(self, hist: Tensor, prefix_ctrl: Tensor, fut: Tensor) -> Tensor:
+        """Free rollout with gradients, for training on the model's own predictions.
+
+        hist [B, H, K, D], prefix_ctrl [B, H-1, C] (controls of frames 0..H-2), fut [B, F, C]
+        (controls of frames H-1..H+F-2; H <= history, F <= future) -> [B, F, K, D]. Same result as
+        ``rollout`` with one candidate, but each step's keys/values are concatenated rather
+        than written into a preallocated cache, so autograd can follow them; each step costs
+        only the new frame's tokens, unlike the no-cache window."""
+        B, H, K, D = hist.shape
+        c = self.config
+        if fut.shape[1] > c.future or not 1 <= H <= c.history:
+            raise ValueError(f"{H} history + {fut.shape[1]} future frames exceed the trained {c.history} + {c.future}")
+        off = c.history - H
+        prefix_ctrl, fut = prefix_ctrl.clamp(-1.0, 1.0), fut.clamp(-1.0, 1.0)  # as forward() and rollout()
+        hist_norm = self.normalize(hist)  # [B, H, K, D]
+        dh = c.width // c.heads
+        empty = hist.new_zeros(B, c.heads, 0, dh)
+        caches = [(empty, empty) for _ in self.blocks]
+        if H > 1:
+            x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, (H-1)*K, W]
+            frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
+            mask = frame[:, None] >= frame[None, :]
+            for i, blk in enumerate(self.blocks):
+                x, k, v = blk(x, blk.modulation(cond), mask, return_kv=True)
+                caches[i] = (k, v)
+        cond_f = self.control_condition(fut)  # [B, F, W]
+        cur, preds = hist_norm[:, -1], []  # normalised state of frame H-1+j, [B, K, D]
+        for j in range(fut.shape[1]):
+            x = self.in_proj(cur) + self.type_emb + self.time_emb[off + H - 1 + j]  # [B, K, W]
+            cj = cond_f[:, j:j + 1]  # [B, 1, W]
+            for i, blk in enumerate(self.blocks):
+                x, k, v = blk.decode_step(x, blk.modulation(cj), *caches[i])
+                caches[i] = (k, v)
+            cur = cur + self.final(x, cj).view(B, K, D)
+            preds.append(cur)
+        return self.denormalize(torch.stack(preds, 1))  # [B, F, K, D]
 
     def _rollout_window(self, hist: Tensor, prefix_ctrl: Tensor, fut: Tensor, use_cache: bool) -> Tensor:
         """hist [B, H, K, D], prefix_ctrl [B, H-1, C] (controls of frames 0..H-2), fut [B, N, F, C]

@@ -82,8 +82,7 @@ class TrainStep(nn.Module):
         loss, parts = predictor_loss(m, pred[:, H - 1:L - 1], states[:, H:L], c["cos_weight"])
         k = int(c["unroll_steps"])
         if k > 0:  # free rollout on the model's own predictions, with gradients
-            roll = m._rollout_window(inputs[:, :H], ctrl[:, :H - 1], ctrl[:, None, H - 1:H - 1 + k],
-                                     use_cache=False)[:, 0]  # [B, k, K, D]
+            roll = m.rollout_differentiable(inputs[:, :H], ctrl[:, :H - 1], ctrl[:, H - 1:H - 1 + k])  # [B, k, K, D]
             u_loss, u_parts = predictor_loss(m, roll, states[:, H:H + k], c["cos_weight"])
             loss = loss + c["unroll_weight"] * u_loss
             parts.update({"unroll_mse": u_parts["mse"], "unroll_cos": u_parts["cos"]})
