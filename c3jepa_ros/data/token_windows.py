@@ -32,6 +32,7 @@ from torch.utils.data import Dataset
 
 log = logging.getLogger(__name__)
 N_TOKENS, TOKEN_DIM, CTRL_DIM = 5, 128, 18
+BRANCH_VAL_EVERY = 10  # group i of a branch file is validation when i % BRANCH_VAL_EVERY == 0
 
 
 class TokenDataError(ValueError):
@@ -171,7 +172,7 @@ def load_token_recordings(tokens_dir: str | Path, release_dir: str | Path,
 
 
 def load_branch_recordings(path: str | Path, splits: tuple[str, ...] = ("train", "val"),
-                           val_every: int = 10) -> list[TokenRecording]:
+                           val_every: int = BRANCH_VAL_EVERY) -> list[TokenRecording]:
     """Counterfactual branches (``c3jepa sim branches``, format in ``sim/branches.py``) as
     recordings of ``history + horizon`` states, one per branch.
 

@@ -53,14 +53,14 @@ def branch_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, np.ndarray]:
 
 def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits: tuple[str, ...] = ("train", "val"),
              batch: int = 64) -> dict:
-    from c3jepa_ros.data.token_windows import TokenDataError
-    from c3jepa_ros.sim.branches import VAL_EVERY, load_groups
+    from c3jepa_ros.data.token_windows import BRANCH_VAL_EVERY, TokenDataError
+    from c3jepa_ros.sim.branches import load_groups
 
     groups, seeds, enc = load_groups(Path(path))
     if enc != model.encoder_model_id:
         raise TokenDataError(f"{path} holds tokens of encoder {enc}, the predictor was trained on "
                              f"{model.encoder_model_id}")
-    keep = [g for i, g in enumerate(groups) if ("val" if i % VAL_EVERY == 0 else "train") in splits]
+    keep = [g for i, g in enumerate(groups) if ("val" if i % BRANCH_VAL_EVERY == 0 else "train") in splits]
     if not keep:
         raise TokenDataError(f"{path}: no groups in splits {splits}")
     H = keep[0]["hist_tokens"].shape[0]

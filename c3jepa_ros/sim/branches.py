@@ -45,8 +45,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from c3jepa_ros.data.token_windows import BRANCH_VAL_EVERY as VAL_EVERY
+from c3jepa_ros.data.token_windows import relative_position
+
 BRANCH_SEED_OFFSET = 70_000_000  # releases use seed * 10_000 + i, the ranking 50_000_000 + ...
-VAL_EVERY = 10
 REST_GRIPPER = np.array([-1.0, 0.0, -1.0, -1.0, -1.0, 0.0])  # retracted, open, narrow (the reset pose)
 PULSE_LEN = (2, 7)  # state steps, [lo, hi)
 
@@ -70,8 +72,6 @@ def approach_start(world: Any, rng: np.random.Generator, distance=(1.6, 3.0), he
 
 def relative_position_now(world: Any) -> np.ndarray:
     """Target minus gripper in the vehicle frame [3] (m), as the recordings' rel_pos."""
-    from c3jepa_ros.data.token_windows import relative_position
-
     p = world.poses()
     return relative_position(p["vehicle"][None], p["target"][None], p["gripper"][None])[0]
 

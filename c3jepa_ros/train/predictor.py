@@ -207,7 +207,8 @@ def train(cfg: dict, resume: bool = False) -> dict:
     logger = common.RunLogger(run_dir, enabled=ctx.is_main)
     val_logger = common.RunLogger(run_dir / "val", enabled=ctx.is_main)  # own CSV: other columns
     if ctx.is_main:
-        print(f"predictor: {count_parameters(model)} params, {len(ds)} train windows ({len(train_recs)} recordings), "
+        print(f"predictor: {count_parameters(model)} params, {len(ds)} train windows "
+              f"({len({r.id for r in train_recs})} recordings, oversampled ones counted once), "
               f"{len(vds)} val windows, encoder {enc}, {total} steps")
     t0, stop = time.time(), False
     meta = {"train_recordings": len(train_recs), "val_recordings": len(val_recs), "windows": len(ds),
