@@ -80,7 +80,7 @@ def encode_history(world: Any, encoder: Any, rng: np.random.Generator, history: 
     """Encode ``history`` states under small random commands; the world is left at the last one.
 
     Returns (states [H, 5, D], ctrl [H, 18], rel [H, 3], encoder slot state). ``ctrl[H-1]`` is
-    the rest command drawn for the last state; a plan replaces it (it never acts here)."""
+    the small random command drawn for the last state. It never acts here: a plan replaces it."""
     rest = rest_command()
     slot_state = encoder.init_state()
     states, ctrl, rel = [], [], []
