@@ -187,3 +187,27 @@ def test_eval_branches_on_a_file_refuses_another_encoder_and_scores_persistence(
     model.encoder_model_id = "other"
     with pytest.raises(TokenDataError, match="encoder"):
         evaluate(model, path)
+
+
+def test_cli_file_is_the_same_with_workers_and_after_a_resume(tmp_path):
+    import argparse
+
+    def run(out, groups, *extra):
+        parser = argparse.ArgumentParser()
+        br.add_arguments(parser)
+        args = parser.parse_args(["--out", str(out), "--groups", str(groups), "--branches", "2", "--history", "2",
+                                  "--horizon", "3", "--seed", "5", "--save-every", "1", *extra])
+        assert br.main(args) == 0
+
+    run(tmp_path / "one.npz", 3)
+    run(tmp_path / "two.npz", 3, "--workers", "2")
+    run(tmp_path / "resumed.npz", 2)
+    with pytest.raises(SystemExit, match="--resume"):
+        run(tmp_path / "resumed.npz", 3)
+    run(tmp_path / "resumed.npz", 3, "--resume")
+    ref = np.load(tmp_path / "one.npz")
+    for name in ("two.npz", "resumed.npz"):
+        other = np.load(tmp_path / name)
+        assert other["branch_tokens"].shape == (3, 2, 3, 5, 128)
+        for key in br.ARRAYS + ("group_seed",):
+            np.testing.assert_array_equal(other[key], ref[key], err_msg=f"{name}: {key}")

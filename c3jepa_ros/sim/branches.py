@@ -151,6 +151,25 @@ def run_group(encoder: Any, group_seed: int, branches: int, history: int, horizo
             "branch_ctrl": seqs, "branch_tokens": np.stack(toks), "branch_rel": np.stack(rels)}
 
 
+_WORKER: dict = {}  # the encoder of a worker process, loaded once by _init_worker
+
+
+def _init_worker(encoder_stem: str, threads: int) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    from c3jepa_ros.model.encoder import load_encoder
+
+    torch.set_num_threads(threads)
+    _WORKER["encoder"] = load_encoder(encoder_stem)
+
+
+def _group_job(job: tuple[int, int, int, int, int]) -> dict[str, np.ndarray]:
+    """Worker entry point: one group (own SimWorld and GL context, the worker's encoder)."""
+    seed, branches, history, horizon, size = job
+    return run_group(_WORKER["encoder"], seed, branches, history, horizon, size)
+
+
 ARRAYS = ("hist_tokens", "hist_ctrl", "hist_rel", "branch_ctrl", "branch_tokens", "branch_rel")
 
 
@@ -178,7 +197,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--history", type=int, default=4)
     parser.add_argument("--horizon", type=int, default=12)
     parser.add_argument("--image-size", type=int, default=0, help="render size (default: the encoder's)")
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="spawned processes, each with its own encoder and GL context (same file as 1)")
     parser.add_argument("--save-every", type=int, default=25)
     parser.add_argument("--resume", action="store_true", help="continue an interrupted --out file")
 
@@ -189,8 +210,8 @@ def main(args: argparse.Namespace) -> int:
     from c3jepa_ros.checkpoints import default_stem
     from c3jepa_ros.model.encoder import load_encoder
 
-    if args.groups < 1 or args.branches < 1 or args.history < 1 or args.horizon < 1:
-        raise SystemExit("--groups, --branches, --history and --horizon must be >= 1")
+    if min(args.groups, args.branches, args.history, args.horizon, args.workers, args.threads) < 1:
+        raise SystemExit("--groups, --branches, --history, --horizon, --workers and --threads must be >= 1")
     torch.set_num_threads(args.threads)
     encoder = load_encoder(args.encoder or default_stem("encoder"))
     size = args.image_size or int(encoder.backbone.input_size[0])
@@ -210,13 +231,26 @@ def main(args: argparse.Namespace) -> int:
             "image_size": size, "val_every": VAL_EVERY}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    for g in tqdm(range(len(groups), args.groups), desc="branch groups", unit="group", initial=len(groups),
-                  total=args.groups):
-        seed = BRANCH_SEED_OFFSET + args.seed * 100_000 + g
-        groups.append(run_group(encoder, seed, args.branches, args.history, args.horizon, size))
-        seeds.append(seed)
-        if len(groups) % args.save_every == 0 or len(groups) == args.groups:
-            save(args.out, groups, seeds, encoder.model_id, {**meta, "groups_done": len(groups)})
+    todo = [BRANCH_SEED_OFFSET + args.seed * 100_000 + g for g in range(len(groups), args.groups)]
+    jobs = [(seed, args.branches, args.history, args.horizon, size) for seed in todo]
+    if args.workers > 1:  # groups come back in order, so the file equals a one-process run's
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(args.workers, initializer=_init_worker,
+                                            initargs=(args.encoder or str(default_stem("encoder")), args.threads))
+        results = pool.imap(_group_job, jobs)
+    else:
+        pool, results = None, (run_group(encoder, *job) for job in jobs)
+    try:
+        for seed, group in tqdm(zip(todo, results), desc="branch groups", unit="group", initial=len(groups),
+                                total=args.groups):
+            groups.append(group)
+            seeds.append(seed)
+            if len(groups) % args.save_every == 0 or len(groups) == args.groups:
+                save(args.out, groups, seeds, encoder.model_id, {**meta, "groups_done": len(groups)})
+    finally:
+        if pool is not None:
+            pool.terminate()
     print(json.dumps({"out": str(args.out), "groups": len(groups), "branches": args.branches,
                       "encoder_model_id": encoder.model_id, "seconds": round(time.time() - t0, 1)}))
     return 0
