@@ -171,32 +171,44 @@ def load_token_recordings(tokens_dir: str | Path, release_dir: str | Path,
     return out
 
 
-def load_branch_recordings(path: str | Path, splits: tuple[str, ...] = ("train", "val"),
-                           val_every: int = BRANCH_VAL_EVERY) -> list[TokenRecording]:
-    """Counterfactual branches (``c3jepa sim branches``, format in ``sim/branches.py``) as
-    recordings of ``history + horizon`` states, one per branch.
+BRANCH_ARRAYS = ("hist_tokens", "hist_ctrl", "hist_rel", "branch_ctrl", "branch_tokens", "branch_rel")
 
-    Branches of one group share their history, so a group is the split unit (group i is
-    ``val`` when ``i % val_every == 0``), like a recording of a release. Controls follow
-    CONVENTIONS.md: the history's commands, then the branch's (its first acts from the last
-    history state); the last state's command is the branch's last, held (zero-order hold)."""
+
+def branch_split(group: int) -> str:
+    """Split of group ``group`` of a branch file: the unit is the group (its branches share a history)."""
+    return "val" if group % BRANCH_VAL_EVERY == 0 else "train"
+
+
+def read_branch_file(path: str | Path) -> tuple[dict[str, np.ndarray], np.ndarray, str]:
+    """A branch file (``c3jepa sim branches``, format in ``sim/branches.py``) -> (the
+    ``BRANCH_ARRAYS``, each [G, ...]; group seeds [G]; encoder model id), shapes checked."""
     path = Path(path)
     if not path.is_file():
         raise TokenDataError(f"branch file {path} does not exist (c3jepa sim branches --out {path})")
     try:
         with np.load(path, allow_pickle=False) as z:
-            arr = {k: z[k] for k in ("hist_tokens", "hist_ctrl", "branch_ctrl", "branch_tokens", "hist_rel",
-                                     "branch_rel")}
-            enc = str(z["encoder_model_id"])
+            arr = {k: z[k] for k in BRANCH_ARRAYS}
+            seeds, enc = z["group_seed"], str(z["encoder_model_id"])
     except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise TokenDataError(f"branch file {path} is unreadable or incomplete: {exc}") from exc
-    G, H = arr["hist_tokens"].shape[:2]
+    G = arr["hist_tokens"].shape[0]
     if arr["branch_tokens"].shape[:1] != (G,) or arr["branch_tokens"].shape[2] != arr["branch_ctrl"].shape[2]:
         raise TokenDataError(f"branch file {path}: branch_tokens {arr['branch_tokens'].shape} do not match "
                              f"branch_ctrl {arr['branch_ctrl'].shape} / {G} groups")
+    return arr, seeds, enc
+
+
+def load_branch_recordings(path: str | Path, splits: tuple[str, ...] = ("train", "val")) -> list[TokenRecording]:
+    """Counterfactual branches as recordings of ``history + horizon`` states, one per branch.
+
+    Groups are split by :func:`branch_split`, like the recordings of a release. Controls
+    follow CONVENTIONS.md: the history's commands, then the branch's (its first acts from the
+    last history state); the last state's command is the branch's last, held (zero-order hold)."""
+    path = Path(path)
+    arr, _, enc = read_branch_file(path)
     out = []
-    for g in range(G):
-        split = "val" if g % val_every == 0 else "train"
+    for g in range(arr["hist_tokens"].shape[0]):
+        split = branch_split(g)
         if split not in splits:
             continue
         for b in range(arr["branch_tokens"].shape[1]):

@@ -53,24 +53,24 @@ def branch_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, np.ndarray]:
 
 def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits: tuple[str, ...] = ("train", "val"),
              batch: int = 64) -> dict:
-    from c3jepa_ros.data.token_windows import BRANCH_VAL_EVERY, TokenDataError
-    from c3jepa_ros.sim.branches import load_groups
+    from c3jepa_ros.data.token_windows import TokenDataError, branch_split, read_branch_file
 
-    groups, seeds, enc = load_groups(Path(path))
+    arr, seeds, enc = read_branch_file(path)
     if enc != model.encoder_model_id:
         raise TokenDataError(f"{path} holds tokens of encoder {enc}, the predictor was trained on "
                              f"{model.encoder_model_id}")
-    keep = [g for i, g in enumerate(groups) if ("val" if i % BRANCH_VAL_EVERY == 0 else "train") in splits]
-    if not keep:
+    keep = np.array([branch_split(i) in splits for i in range(len(seeds))])
+    if not keep.any():
         raise TokenDataError(f"{path}: no groups in splits {splits}")
-    H = keep[0]["hist_tokens"].shape[0]
-    if H > model.history:
-        raise TokenDataError(f"{path}: history {H} longer than the predictor's {model.history}")
-    hist = np.stack([g["hist_tokens"] for g in keep])  # [G, H, 5, D]
+    arr = {k: v[keep] for k, v in arr.items()}
+    if arr["hist_tokens"].shape[1] > model.history:
+        raise TokenDataError(f"{path}: history {arr['hist_tokens'].shape[1]} longer than the predictor's "
+                             f"{model.history}")
+    hist = arr["hist_tokens"]  # [G, H, 5, D]
+    fut = arr["branch_ctrl"]  # [G, B, F, 18]
     # the command at the last history state is each plan's own first one; rollout() replaces it
-    hist_c = np.stack([np.concatenate([g["hist_ctrl"], g["branch_ctrl"][:1, 0]]) for g in keep])  # [G, H, 18]
-    fut = np.stack([g["branch_ctrl"] for g in keep])  # [G, B, F, 18]
-    true = np.stack([g["branch_tokens"] for g in keep])[:, :, -1]  # [G, B, 5, D] terminal
+    hist_c = np.concatenate([arr["hist_ctrl"], fut[:, 0, :1]], axis=1)  # [G, H, 18]
+    true = arr["branch_tokens"][:, :, -1]  # [G, B, 5, D] terminal
     rng = np.random.default_rng(seed)
     F = fut.shape[2]
     shuffled = np.stack([[seq[rng.permutation(F)] for seq in g] for g in fut])  # [G, B, F, 18]
@@ -85,12 +85,12 @@ def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits:
     P = {k: norm(v)[:, :, COST_TOKENS] for k, v in preds.items()}
     T = norm(true)[:, :, COST_TOKENS]
     persist = np.repeat(norm(hist[:, -1])[:, None, COST_TOKENS], T.shape[1], axis=1)
-    units = np.arange(len(keep))
+    units = np.arange(len(hist))
     boot = lambda v: bootstrap_mean(v, units, n_boot, seed=seed)  # noqa: E731
     scores = {k: branch_scores(p, T) for k, p in P.items()}
     err = {k: ((p - T) ** 2).mean(axis=(1, 2, 3)) for k, p in {**P, "persistence": persist}.items()}  # [G]
     B = T.shape[1]
-    res = {"file": str(path), "groups": len(keep), "branches": int(B), "splits": list(splits),
+    res = {"file": str(path), "groups": len(hist), "branches": int(B), "splits": list(splits),
            "model_id": model.model_id, "encoder_model_id": enc, "chance_top1": 1.0 / B,
            "top1": {k: boot(s["top1"]) for k, s in scores.items()},
            "difference_explained": {k: boot(s["explained"]) for k, s in scores.items()},

@@ -45,8 +45,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from c3jepa_ros.data.token_windows import BRANCH_ARRAYS as ARRAYS
 from c3jepa_ros.data.token_windows import BRANCH_VAL_EVERY as VAL_EVERY
-from c3jepa_ros.data.token_windows import relative_position
+from c3jepa_ros.data.token_windows import read_branch_file, relative_position
 
 BRANCH_SEED_OFFSET = 70_000_000  # releases use seed * 10_000 + i, the ranking 50_000_000 + ...
 REST_GRIPPER = np.array([-1.0, 0.0, -1.0, -1.0, -1.0, 0.0])  # retracted, open, narrow (the reset pose)
@@ -170,9 +171,6 @@ def _group_job(job: tuple[int, int, int, int, int]) -> dict[str, np.ndarray]:
     return run_group(_WORKER["encoder"], seed, branches, history, horizon, size)
 
 
-ARRAYS = ("hist_tokens", "hist_ctrl", "hist_rel", "branch_ctrl", "branch_tokens", "branch_rel")
-
-
 def save(path: Path, groups: list[dict], seeds: list[int], encoder_model_id: str, meta: dict) -> None:
     tmp = path.with_name(path.name + ".tmp.npz")
     arrays = {k: np.stack([g[k] for g in groups]) for k in ARRAYS}
@@ -182,10 +180,9 @@ def save(path: Path, groups: list[dict], seeds: list[int], encoder_model_id: str
 
 
 def load_groups(path: Path) -> tuple[list[dict], list[int], str]:
-    with np.load(path, allow_pickle=False) as z:
-        n = len(z["group_seed"])
-        groups = [{k: z[k][i] for k in ARRAYS} for i in range(n)]
-        return groups, z["group_seed"].tolist(), str(z["encoder_model_id"])
+    """The groups of a branch file as per-group dicts (to continue it), their seeds and encoder id."""
+    arr, seeds, enc = read_branch_file(path)
+    return [{k: arr[k][i] for k in ARRAYS} for i in range(len(seeds))], seeds.tolist(), enc
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
