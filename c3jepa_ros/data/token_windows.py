@@ -223,6 +223,40 @@ def load_branch_recordings(path: str | Path, splits: tuple[str, ...] = ("train",
     return out
 
 
+class BranchGroupDataset(Dataset):
+    """The groups of branch files, whole: a group's branches share one history, so the loss
+    can compare their futures with each other (``train.group_batch``).
+
+    Item: (hist [H, 5, D], prefix_ctrl [H-1, 18] commands between the history states,
+    branch_ctrl [B, F, 18] each branch's commands from the last history state on,
+    branch_tokens [B, F, 5, D] the branches' encoded futures). Files must agree on H, B, F."""
+
+    def __init__(self, paths: list[str | Path], splits: tuple[str, ...] = ("train",)) -> None:
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ("hist_tokens", "hist_ctrl", "branch_ctrl",
+                                                               "branch_tokens")}
+        self.encoder_model_ids: set[str] = set()
+        for path in paths:
+            arr, seeds, enc = read_branch_file(path)
+            keep = np.array([branch_split(g) in splits for g in range(len(seeds))], dtype=bool)
+            if parts["hist_tokens"] and arr["branch_tokens"].shape[1:3] != parts["branch_tokens"][0].shape[1:3]:
+                raise TokenDataError(f"branch file {path}: {arr['branch_tokens'].shape[1:3]} branches x horizon, "
+                                     f"the other files have {parts['branch_tokens'][0].shape[1:3]}")
+            for k in parts:
+                parts[k].append(arr[k][keep])
+            self.encoder_model_ids.add(enc)
+        if not parts["hist_tokens"] or sum(len(a) for a in parts["hist_tokens"]) == 0:
+            raise TokenDataError(f"no branch groups in splits {splits} of {[str(p) for p in paths]}")
+        self.arrays = {k: np.concatenate(v).astype(np.float32) for k, v in parts.items()}
+
+    def __len__(self) -> int:
+        return int(self.arrays["hist_tokens"].shape[0])
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, ...]:
+        a = self.arrays
+        return (torch.from_numpy(a["hist_tokens"][i]), torch.from_numpy(a["hist_ctrl"][i]),  # [H, 5, D], [H-1, 18]
+                torch.from_numpy(a["branch_ctrl"][i]), torch.from_numpy(a["branch_tokens"][i]))  # [B, F, 18], [B, F, 5, D]
+
+
 def tokens_encoder_id(tokens_dir: str | Path) -> str:
     """Encoder model id of a token directory: from the npz files or a ``meta.json``/``READY`` file."""
     tokens_dir = Path(tokens_dir)

@@ -18,7 +18,7 @@ import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 import torch
@@ -202,3 +202,14 @@ class RunLogger:
 def progress(iterable: Iterable | None = None, ctx: DistContext | None = None, **kw: Any) -> tqdm:
     """tqdm shown on the main rank only."""
     return tqdm(iterable, disable=ctx is not None and not ctx.is_main, dynamic_ncols=True, **kw)
+
+
+def endless(loader: Iterable, sampler: Any = None) -> Iterator:
+    """Batches of ``loader`` without end, reshuffled every pass (``sampler.set_epoch`` under DDP):
+    a second data stream that runs beside the main loader's epochs."""
+    epoch = 0
+    while True:
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        yield from loader
+        epoch += 1

@@ -22,7 +22,23 @@ epochs without a new best validation score; the best validation checkpoint is wr
 ``out`` with the ``encoder_model_id`` of the tokens in its meta. ``train.select_on`` names
 the score: ``val_loss`` (teacher-forced loss, the default) or ``val_roll_mse`` (terminal
 error of a free 12-step rollout on the validation recordings, what MPC and the rollout
-evaluation use).
+evaluation use), or ``val_branch_miss`` (1 - branch top-1 on the validation groups of
+the branch files, below).
+
+Branch-group losses (``train.group_batch`` > 0, needs ``branches`` entries in
+``data.extra_sources``): besides the window batch, each step draws ``group_batch`` whole
+groups of counterfactual branches (one history, B command sequences, their real futures) and
+rolls every branch out freely over the horizon. Two terms compare the branches of a group
+with each other, which window losses never do:
+
+- ``group_diff_weight``: the error of each branch minus the group's mean error, squared
+  (normalised tokens, all steps). It equals the pairwise-difference error
+  |(P_b - P_c) - (T_b - T_c)|^2 up to a factor, so it scores only the command-driven part of
+  the prediction; the error the branches share (what the history leaves open) is not in it.
+- ``group_rank_weight``: for every branch b as the goal, a softmax over the group's
+  predicted endpoints (target and gripper tokens, negative squared distance to b's true
+  endpoint over ``group_temperature``) must pick b: cross-entropy, the training form of the
+  branch top-1 that ``c3jepa eval branches`` and the MPC's latent goal cost use.
 """
 
 from __future__ import annotations
@@ -32,13 +48,14 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
-from c3jepa_ros.data.token_windows import (TokenDataError, WindowDataset, control_statistics, load_branch_recordings,
-                                           load_token_recordings, synthetic_recordings, token_statistics,
-                                           tokens_encoder_id)
+from c3jepa_ros.data.token_windows import (BranchGroupDataset, TokenDataError, WindowDataset, control_statistics,
+                                           load_branch_recordings, load_token_recordings, synthetic_recordings,
+                                           token_statistics, tokens_encoder_id)
 from c3jepa_ros.model.predictor import (ControlPredictor, PredictorConfig, count_parameters, load_predictor,
                                         predictor_loss, save_predictor)
 from c3jepa_ros.train import common
@@ -50,12 +67,13 @@ DEFAULTS: dict = {
     "train": {"epochs": 30, "batch_size": 256, "lr": 5e-4, "weight_decay": 0.05, "cos_weight": 1.0,
               "mask_prob": 1.0, "input_noise": 0.0, "unroll_steps": 0, "unroll_weight": 0.5, "grad_clip": 1.0,
               "warmup_steps": 50, "max_minutes": 0.0, "seed": 0, "num_threads": 2, "device": "auto",
-              "log_every": 20, "max_steps": 0, "patience": 0, "select_on": "val_loss"},
+              "log_every": 20, "max_steps": 0, "patience": 0, "select_on": "val_loss",
+              "group_batch": 0, "group_diff_weight": 1.0, "group_rank_weight": 0.1, "group_temperature": 0.1},
     "init_from": "",
     "out": "out/predictor/predictor",
     "run_dir": "out/predictor",
 }
-SELECT_ON = ("val_loss", "val_roll_mse")  # validation scores that can pick the checkpoint
+SELECT_ON = ("val_loss", "val_roll_mse", "val_branch_miss")  # validation scores that can pick the checkpoint
 
 
 class TrainStep(nn.Module):
@@ -65,7 +83,8 @@ class TrainStep(nn.Module):
         super().__init__()
         self.model, self.cfg = model, cfg
 
-    def forward(self, states: torch.Tensor, ctrl: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def forward(self, states: torch.Tensor, ctrl: torch.Tensor,
+                group: tuple[torch.Tensor, ...] | None = None) -> tuple[torch.Tensor, dict[str, float]]:
         m, c = self.model, self.cfg
         H, L = m.config.history, states.shape[1]
         B, K = states.shape[0], states.shape[2]
@@ -86,7 +105,61 @@ class TrainStep(nn.Module):
             u_loss, u_parts = predictor_loss(m, roll, states[:, H:H + k], c["cos_weight"])
             loss = loss + c["unroll_weight"] * u_loss
             parts.update({"unroll_mse": u_parts["mse"], "unroll_cos": u_parts["cos"]})
+        if group is not None:
+            g_diff, g_rank = group_losses(m, *group, c["group_temperature"])
+            loss = loss + c["group_diff_weight"] * g_diff + c["group_rank_weight"] * g_rank
+            parts.update({"group_diff": float(g_diff.detach()), "group_rank": float(g_rank.detach())})
         return loss, parts
+
+
+COST_TOKENS = slice(0, 2)  # target and gripper: the tokens the MPC goal cost and the ranking compare
+
+
+def group_rollouts(m: ControlPredictor, hist: torch.Tensor, prefix: torch.Tensor,
+                   branch_ctrl: torch.Tensor, differentiable: bool = True) -> torch.Tensor:
+    """hist [G, H, K, D], prefix [G, H-1, C], branch_ctrl [G, B, F, C] -> normalised free
+    rollouts [G, B, F, K, D] (F capped at the model's horizon)."""
+    G, B = branch_ctrl.shape[:2]
+    F = min(branch_ctrl.shape[2], m.config.future)
+    if differentiable:
+        roll = m.rollout_differentiable(hist.repeat_interleave(B, 0), prefix.repeat_interleave(B, 0),
+                                        branch_ctrl.flatten(0, 1)[:, :F])  # [G*B, F, K, D]
+        roll = roll.view(G, B, F, *hist.shape[2:])
+    else:  # the inference rollout: every branch is one candidate of its group's history
+        hist_c = torch.cat([prefix, branch_ctrl[:, 0, :1]], 1)  # [G, H, C]; rollout() replaces the last one
+        roll = m.rollout(hist, hist_c, branch_ctrl[:, :, :F])  # [G, B, F, K, D]
+    return m.normalize(roll)
+
+
+def group_losses(m: ControlPredictor, hist: torch.Tensor, prefix: torch.Tensor, branch_ctrl: torch.Tensor,
+                 branch_tokens: torch.Tensor, temperature: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The between-branch terms of the module docstring: (difference loss, ranking loss)."""
+    G, B = branch_ctrl.shape[:2]
+    P = group_rollouts(m, hist, prefix, branch_ctrl)  # [G, B, F, K, D] normalised
+    T = m.normalize(branch_tokens[:, :, :P.shape[2]])  # [G, B, F, K, D]
+    err = P - T
+    diff = (err - err.mean(1, keepdim=True)).pow(2).mean()  # only what differs between the branches
+    Pc, Tc = P[:, :, -1, COST_TOKENS], T[:, :, -1, COST_TOKENS]  # [G, B, 2, D] endpoints
+    dist = (Tc[:, :, None] - Pc[:, None]).pow(2).mean((-1, -2))  # [G, B goal, B pick]
+    goal = torch.arange(B, device=P.device).repeat(G)  # [G*B]
+    rank = nn.functional.cross_entropy(-dist.reshape(G * B, B) / temperature, goal)
+    return diff, rank
+
+
+@torch.no_grad()
+def evaluate_groups(model: ControlPredictor, groups: BranchGroupDataset, device: torch.device) -> dict[str, float]:
+    """Branch top-1 of the inference rollout on validation groups (``c3jepa eval branches``' rule)."""
+    from c3jepa_ros.eval.branches import branch_scores
+
+    model.eval()
+    hits = []
+    for hist, prefix, bctrl, btok in DataLoader(groups, batch_size=64):
+        P = group_rollouts(model, hist.to(device), prefix.to(device), bctrl.to(device), differentiable=False)
+        T = model.normalize(btok.to(device)[:, :, P.shape[2] - 1])  # [G, B, K, D] true endpoints
+        hits.append(branch_scores(P[:, :, -1, COST_TOKENS].cpu().numpy(), T[:, :, COST_TOKENS].cpu().numpy())["top1"])
+    model.train()
+    top1 = float(np.concatenate(hits).mean())
+    return {"val_branch_top1": top1, "val_branch_miss": 1.0 - top1}
 
 
 def init_from_short(model: ControlPredictor, stem: str) -> str:
@@ -172,6 +245,17 @@ def train(cfg: dict, resume: bool = False) -> dict:
     recs, enc = _recordings(cfg)
     train_recs = [r for r in recs if r.split == "train"]
     val_recs = [r for r in recs if r.split == "val"] or train_recs[-1:]
+    groups = val_groups = None
+    if int(tc["group_batch"]) > 0:  # whole branch groups for the between-branch losses
+        files = [src["branches"] for src in cfg["data"]["extra_sources"] if isinstance(src, dict) and src.get("branches")]
+        if not files:
+            raise TokenDataError("train.group_batch needs branch files in data.extra_sources ({branches: FILE})")
+        groups, val_groups = BranchGroupDataset(files, ("train",)), BranchGroupDataset(files, ("val",))
+        if groups.encoder_model_ids != {enc}:
+            raise TokenDataError(f"branch groups hold tokens of encoder(s) {sorted(groups.encoder_model_ids)}, "
+                                 f"the main source's are {enc!r}")
+    if tc["select_on"] == "val_branch_miss" and groups is None:
+        raise ValueError("train.select_on val_branch_miss needs train.group_batch > 0 and branch files")
     L = mconf.max_frames
     ds = WindowDataset(train_recs, L, cfg["data"]["stride"])
     vds = WindowDataset(val_recs, L, cfg["data"]["val_stride"])
@@ -192,6 +276,12 @@ def train(cfg: dict, resume: bool = False) -> dict:
     sampler = DistributedSampler(ds, shuffle=True) if ctx.distributed else None
     loader = DataLoader(ds, batch_size=tc["batch_size"], shuffle=sampler is None, sampler=sampler, drop_last=len(ds) > tc["batch_size"])
     vloader = DataLoader(vds, batch_size=256)
+    group_iter = None
+    if groups is not None:
+        gsampler = DistributedSampler(groups, shuffle=True) if ctx.distributed else None
+        gloader = DataLoader(groups, batch_size=int(tc["group_batch"]), shuffle=gsampler is None, sampler=gsampler,
+                             drop_last=len(groups) > int(tc["group_batch"]))
+        group_iter = common.endless(gloader, gsampler)
     total = tc["epochs"] * len(loader) if not tc["max_steps"] else tc["max_steps"]
     run_dir = Path(cfg["run_dir"])
     state_path = run_dir / "train_state.pt"
@@ -209,7 +299,8 @@ def train(cfg: dict, resume: bool = False) -> dict:
     if ctx.is_main:
         print(f"predictor: {count_parameters(model)} params, {len(ds)} train windows "
               f"({len({r.id for r in train_recs})} recordings, oversampled ones counted once), "
-              f"{len(vds)} val windows, encoder {enc}, {total} steps")
+              f"{len(vds)} val windows, encoder {enc}, {total} steps"
+              + (f", {len(groups)} train / {len(val_groups)} val branch groups" if groups is not None else ""))
     t0, stop = time.time(), False
     meta = {"train_recordings": len(train_recs), "val_recordings": len(val_recs), "windows": len(ds),
             "train_config": {k: cfg[k] for k in ("data", "train", "init_from")}}
@@ -218,7 +309,8 @@ def train(cfg: dict, resume: bool = False) -> dict:
         if sampler is not None:
             sampler.set_epoch(epoch)
         for states, ctrl in common.progress(loader, ctx, desc=f"epoch {epoch}", leave=False, mininterval=30):
-            loss, parts = step_mod(states.to(ctx.device), ctrl.to(ctx.device))
+            group = tuple(t.to(ctx.device) for t in next(group_iter)) if group_iter is not None else None
+            loss, parts = step_mod(states.to(ctx.device), ctrl.to(ctx.device), group)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), tc["grad_clip"])
@@ -233,6 +325,8 @@ def train(cfg: dict, resume: bool = False) -> dict:
                 stop = True
                 break
         metrics = evaluate(model, vloader, ctx.device)
+        if val_groups is not None:
+            metrics.update(evaluate_groups(model, val_groups, ctx.device))
         metrics.update(epoch=epoch, step=step, minutes=(time.time() - t0) / 60)
         if ctx.is_main:
             val_logger.log(step, metrics)
