@@ -222,6 +222,7 @@ class ControlPredictor(nn.Module):
         if c.normalize_controls:
             self.register_buffer("ctrl_mean", torch.zeros(c.ctrl_dim))  # [C]
             self.register_buffer("ctrl_scale", torch.ones(c.ctrl_dim))  # [C]
+        self._masks: dict[tuple[int, str], Tensor] = {}  # frame-causal masks by (frames, device)
         self.last_clipped = 0  # control values clipped by the last call (reported, not silent)
         self.model_id, self.encoder_model_id = "untrained", ""  # set by save/load_predictor
 
@@ -264,10 +265,24 @@ class ControlPredictor(nn.Module):
         x = self.in_proj(x_norm) + self.type_emb + self.time_emb[t0:t0 + T, None]  # [B, T, K, W]
         return x.reshape(B, T * K, -1), self.control_condition(ctrl)  # [B, T*K, W], [B, T, W]
 
-    def _head(self, h: Tensor, cond: Tensor, base_norm: Tensor) -> Tensor:
-        """Transformer output -> next-state prediction (raw token space), residual on base."""
-        delta = self.final(h, cond).view_as(base_norm)  # [B, T, K, D]
-        return self.denormalize(base_norm + delta)
+    def modulations(self, cond: Tensor) -> tuple[tuple[Tensor, ...], Tensor]:
+        """Frame conditions [..., W] -> every block's modulation (depth x [..., 6W]) and the head's
+        ([..., 2W]) from one GEMM: the same numbers as each block's ``modulation``, but one
+        matrix product instead of depth + 1 small ones (the batch-1 forward is op-bound)."""
+        W = self.config.width
+        weight = torch.cat([blk.ada[1].weight for blk in self.blocks] + [self.final.ada[1].weight])
+        bias = torch.cat([blk.ada[1].bias + blk._one for blk in self.blocks] + [self.final.ada[1].bias])
+        mods = F.linear(F.silu(cond), weight, bias)  # [..., depth*6W + 2W]
+        return mods[..., :-2 * W].chunk(len(self.blocks), dim=-1), mods[..., -2 * W:]
+
+    def frame_causal_mask(self, frames: int, device: torch.device) -> Tensor:
+        """[frames*K, frames*K] bool, True = attend: each token sees its own and earlier frames."""
+        key = (frames, str(device))
+        mask = self._masks.get(key)
+        if mask is None:
+            frame = torch.arange(frames, device=device).repeat_interleave(self.config.n_tokens)
+            mask = self._masks[key] = frame[:, None] >= frame[None, :]
+        return mask
 
     def _check_inputs(self, states: Tensor, ctrl: Tensor, name: str) -> None:
         c = self.config
@@ -291,11 +306,12 @@ class ControlPredictor(nn.Module):
         if masked is not None:
             x_norm = torch.where(masked[..., None], self.mask_token.to(x_norm.dtype), x_norm)
         x, cond = self._embed(x_norm, ctrl, 0)  # [B, T*K, W]
-        frame = torch.arange(T, device=states.device).repeat_interleave(K)  # [T*K]
-        mask = frame[:, None] >= frame[None, :]  # [T*K, T*K] frame-causal, True = attend
-        for blk in self.blocks:
-            x = blk(x, blk.modulation(cond), mask)
-        return self._head(x, cond, x_norm)
+        mask = self.frame_causal_mask(T, states.device)  # [T*K, T*K]
+        block_mods, head_mod = self.modulations(cond)  # depth x [B, T, 6W], [B, T, 2W]
+        for blk, mod in zip(self.blocks, block_mods):
+            x = blk(x, mod, mask)
+        delta = self.final.modulated(x.view(B, T, K, -1), head_mod[:, :, None])  # [B, T, K, D]
+        return self.denormalize(x_norm + delta)
 
     # -- inference -----------------------------------------------------------------------
     @torch.inference_mode()
@@ -357,8 +373,7 @@ class ControlPredictor(nn.Module):
         caches = [(empty, empty) for _ in self.blocks]
         if H > 1:
             x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, (H-1)*K, W]
-            frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
-            mask = frame[:, None] >= frame[None, :]
+            mask = self.frame_causal_mask(H - 1, hist.device)
             for i, blk in enumerate(self.blocks):
                 x, k, v = blk(x, blk.modulation(cond), mask, return_kv=True)
                 caches[i] = (k, v)
@@ -389,8 +404,7 @@ class ControlPredictor(nn.Module):
             for j in range(Fh):
                 c = torch.cat([ctrl, fut.flatten(0, 1)[:, :j + 1]], dim=1)  # [M, H+j, C]
                 x, cond = self._embed(seq, c, off)
-                frame = torch.arange(seq.shape[1], device=seq.device).repeat_interleave(K)
-                mask = frame[:, None] >= frame[None, :]
+                mask = self.frame_causal_mask(seq.shape[1], seq.device)
                 for blk in self.blocks:
                     x = blk(x, blk.modulation(cond), mask)
                 nxt = self.final(x[:, -K:], cond[:, -1:]).view(M, K, D) + seq[:, -1]  # [M, K, D]
@@ -403,20 +417,14 @@ class ControlPredictor(nn.Module):
         kvs = [hist.new_empty(2, B, c.heads, N, P + Fh * K, dh) for _ in self.blocks]  # frames 0..H+F-2
         if H > 1:  # the prefix is computed once per batch element, then broadcast to the candidates
             x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
-            frame = torch.arange(H - 1, device=hist.device).repeat_interleave(K)
-            mask = frame[:, None] >= frame[None, :]
+            mask = self.frame_causal_mask(H - 1, hist.device)
             prefix_kv = hist.new_empty(2, B, c.heads, P, dh)
             for blk, kv in zip(self.blocks, kvs):
                 x = blk(x, blk.modulation(cond), mask, kv_out=prefix_kv)
                 kv[:, :, :, :, :P] = prefix_kv[:, :, :, None]  # [2, B, h, N, P, dh]
         # The plan's controls are known up front: one GEMM gives every block's (and the head's)
         # modulation for all steps, [B, N, F, depth*6W + 2W].
-        cond = self.control_condition(fut)  # [B, N, F, W]
-        weight = torch.cat([blk.ada[1].weight for blk in self.blocks] + [self.final.ada[1].weight])
-        bias = torch.cat([blk.ada[1].bias + blk._one for blk in self.blocks] + [self.final.ada[1].bias])
-        mods = F.linear(F.silu(cond), weight, bias)
-        block_mods = mods[..., :-2 * c.width].chunk(len(self.blocks), dim=-1)  # depth x [B, N, F, 6W]
-        head_mod = mods[..., -2 * c.width:]  # [B, N, F, 2W]
+        block_mods, head_mod = self.modulations(self.control_condition(fut))  # depth x [B, N, F, 6W], [B, N, F, 2W]
         cur = hist_norm[:, -1, None].expand(B, N, K, D)  # normalised state of frame H-1+j
         for j in range(Fh):
             t = off + H - 1 + j
