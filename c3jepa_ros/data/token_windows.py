@@ -179,6 +179,11 @@ def branch_split(group: int) -> str:
     return "val" if group % BRANCH_VAL_EVERY == 0 else "train"
 
 
+def branch_split_mask(n_groups: int, splits: tuple[str, ...]) -> np.ndarray:
+    """bool [n_groups]: the groups of a branch file that are in ``splits``."""
+    return np.array([branch_split(g) in splits for g in range(n_groups)], dtype=bool)
+
+
 def read_branch_file(path: str | Path) -> tuple[dict[str, np.ndarray], np.ndarray, str]:
     """A branch file (``c3jepa sim branches``, format in ``sim/branches.py``) -> (the
     ``BRANCH_ARRAYS``, each [G, ...]; group seeds [G]; encoder model id), shapes checked."""
@@ -237,7 +242,7 @@ class BranchGroupDataset(Dataset):
         self.encoder_model_ids: set[str] = set()
         for path in paths:
             arr, seeds, enc = read_branch_file(path)
-            keep = np.array([branch_split(g) in splits for g in range(len(seeds))], dtype=bool)
+            keep = branch_split_mask(len(seeds), splits)
             if parts["hist_tokens"] and arr["branch_tokens"].shape[1:3] != parts["branch_tokens"][0].shape[1:3]:
                 raise TokenDataError(f"branch file {path}: {arr['branch_tokens'].shape[1:3]} branches x horizon, "
                                      f"the other files have {parts['branch_tokens'][0].shape[1:3]}")

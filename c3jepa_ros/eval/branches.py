@@ -51,15 +51,23 @@ def branch_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, np.ndarray]:
     return {"top1": top1, "explained": explained, "spread_ratio": spread_ratio}
 
 
+def rollout_branches(model, hist: torch.Tensor, prefix_ctrl: torch.Tensor, branch_ctrl: torch.Tensor) -> torch.Tensor:
+    """hist [G, H, 5, D], prefix_ctrl [G, H-1, 18], branch_ctrl [G, B, F, 18] -> the inference
+    rollout of every branch from its group's history, [G, B, F, 5, D] raw tokens."""
+    # the command at the last history state is each plan's own first one; rollout() replaces it
+    hist_c = torch.cat([prefix_ctrl, branch_ctrl[:, 0, :1]], dim=1)  # [G, H, 18]
+    return model.rollout(hist, hist_c, branch_ctrl)
+
+
 def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits: tuple[str, ...] = ("train", "val"),
              batch: int = 64) -> dict:
-    from c3jepa_ros.data.token_windows import TokenDataError, branch_split, read_branch_file
+    from c3jepa_ros.data.token_windows import TokenDataError, branch_split_mask, read_branch_file
 
     arr, seeds, enc = read_branch_file(path)
     if enc != model.encoder_model_id:
         raise TokenDataError(f"{path} holds tokens of encoder {enc}, the predictor was trained on "
                              f"{model.encoder_model_id}")
-    keep = np.array([branch_split(i) in splits for i in range(len(seeds))])
+    keep = branch_split_mask(len(seeds), splits)
     if not keep.any():
         raise TokenDataError(f"{path}: no groups in splits {splits}")
     arr = {k: v[keep] for k, v in arr.items()}
@@ -68,8 +76,6 @@ def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits:
                              f"{model.history}")
     hist = arr["hist_tokens"]  # [G, H, 5, D]
     fut = arr["branch_ctrl"]  # [G, B, F, 18]
-    # the command at the last history state is each plan's own first one; rollout() replaces it
-    hist_c = np.concatenate([arr["hist_ctrl"], fut[:, 0, :1]], axis=1)  # [G, H, 18]
     true = arr["branch_tokens"][:, :, -1]  # [G, B, 5, D] terminal
     rng = np.random.default_rng(seed)
     F = fut.shape[2]
@@ -77,8 +83,9 @@ def evaluate(model, path: str | Path, n_boot: int = 1000, seed: int = 0, splits:
     preds = {}
     with torch.inference_mode():
         for name, f in (("model", fut), ("shuffled", shuffled)):
-            out = [model.rollout(torch.from_numpy(hist[i:i + batch]), torch.from_numpy(hist_c[i:i + batch]),
-                                 torch.from_numpy(f[i:i + batch]))[:, :, -1].numpy()
+            out = [rollout_branches(model, torch.from_numpy(hist[i:i + batch]),
+                                    torch.from_numpy(arr["hist_ctrl"][i:i + batch]),
+                                    torch.from_numpy(f[i:i + batch]))[:, :, -1].numpy()
                    for i in range(0, len(hist), batch)]
             preds[name] = np.concatenate(out)  # [G, B, 5, D]
         norm = lambda x: model.normalize(torch.from_numpy(x)).numpy()  # noqa: E731

@@ -56,6 +56,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from c3jepa_ros.data.token_windows import (BranchGroupDataset, TokenDataError, WindowDataset, control_statistics,
                                            load_branch_recordings, load_token_recordings, synthetic_recordings,
                                            token_statistics, tokens_encoder_id)
+from c3jepa_ros.eval.branches import COST_TOKENS, branch_scores, rollout_branches
 from c3jepa_ros.model.predictor import (ControlPredictor, PredictorConfig, count_parameters, load_predictor,
                                         predictor_loss, save_predictor)
 from c3jepa_ros.train import common
@@ -112,9 +113,6 @@ class TrainStep(nn.Module):
         return loss, parts
 
 
-COST_TOKENS = slice(0, 2)  # target and gripper: the tokens the MPC goal cost and the ranking compare
-
-
 def group_rollouts(m: ControlPredictor, hist: torch.Tensor, prefix: torch.Tensor,
                    branch_ctrl: torch.Tensor, differentiable: bool = True) -> torch.Tensor:
     """hist [G, H, K, D], prefix [G, H-1, C], branch_ctrl [G, B, F, C] -> normalised free
@@ -126,8 +124,7 @@ def group_rollouts(m: ControlPredictor, hist: torch.Tensor, prefix: torch.Tensor
                                         branch_ctrl.flatten(0, 1)[:, :F])  # [G*B, F, K, D]
         roll = roll.view(G, B, F, *hist.shape[2:])
     else:  # the inference rollout: every branch is one candidate of its group's history
-        hist_c = torch.cat([prefix, branch_ctrl[:, 0, :1]], 1)  # [G, H, C]; rollout() replaces the last one
-        roll = m.rollout(hist, hist_c, branch_ctrl[:, :, :F])  # [G, B, F, K, D]
+        roll = rollout_branches(m, hist, prefix, branch_ctrl[:, :, :F])  # [G, B, F, K, D]
     return m.normalize(roll)
 
 
@@ -149,8 +146,6 @@ def group_losses(m: ControlPredictor, hist: torch.Tensor, prefix: torch.Tensor, 
 @torch.no_grad()
 def evaluate_groups(model: ControlPredictor, groups: BranchGroupDataset, device: torch.device) -> dict[str, float]:
     """Branch top-1 of the inference rollout on validation groups (``c3jepa eval branches``' rule)."""
-    from c3jepa_ros.eval.branches import branch_scores
-
     model.eval()
     hits = []
     for hist, prefix, bctrl, btok in DataLoader(groups, batch_size=64):
