@@ -3,6 +3,8 @@ checkpoints with encoder ids, token windows and a short training run."""
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import torch
@@ -61,6 +63,22 @@ def test_teacher_forced_first_step_equals_rollout_and_cache_equals_no_cache():
     assert torch.allclose(cached[:, 0, 0], tf[:, 3], atol=1e-4)
     assert torch.allclose(cached, plain, atol=1e-4)
     assert not torch.allclose(cached[:, 0, -1], cached[:, 1, -1], atol=1e-3)  # controls matter
+
+
+def test_cached_rollout_recovers_when_attention_scores_leave_exp_range(caplog):
+    # The cached decode exponentiates raw scores (no max subtracted); scores past fp32 exp's
+    # range must be caught and the window rerun with the stable softmax, not returned as NaN.
+    m = _perturbed(SMALL)
+    with torch.no_grad():
+        for blk in m.blocks:
+            blk.qkv.weight[:2 * blk.qkv.in_features].mul_(40.0)  # queries and keys: scores ~1e3
+    s, c = _window()
+    fut = torch.rand(2, 3, 12, 18) * 2 - 1
+    with caplog.at_level(logging.DEBUG, logger="c3jepa_ros.model.predictor"):
+        cached = m.rollout(s[:, :4], c[:, :4], fut)
+    assert "rerunning with the max-subtracted softmax" in caplog.text  # the fast path did overflow
+    assert torch.isfinite(cached).all()
+    assert torch.allclose(cached, m.rollout(s[:, :4], c[:, :4], fut, use_cache=False), atol=1e-3)
 
 
 @pytest.mark.parametrize("history", [1, 2, 4])

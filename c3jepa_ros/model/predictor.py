@@ -118,20 +118,18 @@ class AdaLNBlock(nn.Module):
         """Per-frame condition [B, T, W] -> [B, T, 6W]: shift, 1 + scale, gate (x2)."""
         return self.ada(cond) + self._one
 
-    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None, kv_out: Tensor | None = None,
+    def forward(self, x: Tensor, mod: Tensor, mask: Tensor | None = None,
                 return_kv: bool = False) -> Tensor | tuple[Tensor, Tensor, Tensor]:
         """x [B, T*K, W] (K tokens per frame), mod = self.modulation(frame condition) [B, T, 6W].
 
-        The modulation is per frame (computed once for the frame's K tokens). With ``kv_out``
-        ([2, B, h, T*K, dh]) the keys and values are also written there, for later decode steps;
-        with ``return_kv`` they are returned, (x, k, v) with k, v [B, h, T*K, dh] (differentiable)."""
+        The modulation is per frame (computed once for the frame's K tokens). With ``return_kv``
+        the keys and values are returned too, (x, k, v) with k, v [B, h, T*K, dh], for the
+        rollouts' caches (differentiable)."""
         B, L, W = x.shape
         T = mod.shape[1]
         sh1, sc1, g1, sh2, sc2, g2 = mod[:, :, None].chunk(6, dim=-1)  # 6 x [B, T, 1, W]
         h = torch.addcmul(sh1, self.norm1(x).view(B, T, -1, W), sc1).view(B, L, W)
         qkv = self.qkv(h).view(B, L, 3, self.heads, W // self.heads).permute(2, 0, 3, 1, 4)  # [3, B, h, L, dh]
-        if kv_out is not None:
-            kv_out.copy_(qkv[1:])
         a = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2], attn_mask=mask)  # [B, h, L, dh]
         a = self.drop(self.proj(a.transpose(1, 2).reshape(B, L, W))).view(B, T, -1, W)  # [B, T, K, W]
         x = torch.addcmul(x.view(B, T, -1, W), g1, a)  # [B, T, K, W]
@@ -154,27 +152,37 @@ class AdaLNBlock(nn.Module):
         h = torch.addcmul(sh2, self.norm2(x), sc2)
         return torch.addcmul(x, g2, self.mlp(h)), k, v
 
-    def decode(self, x: Tensor, mod: Tensor, kv: Tensor, pos: int) -> Tensor:
+    def decode(self, x: Tensor, mod: Tensor, k_t: Tensor, v: Tensor, pos: int, stable: bool = False) -> Tensor:
         """One rollout step for the new frame of every candidate (inference only).
 
-        x [B, N, K, W] new tokens, mod [B, N, 1, 6W] their frame's modulation; ``kv``
-        [2, B, h, N, L, dh] holds each candidate's keys/values (history prefix first, then its
-        own frames); this frame's are written at pos..pos+K and the frame attends to 0..pos+K
-        (everything earlier and itself: frame-causal)."""
-        B, N, K, W = x.shape
+        x [M, K, W] new tokens of M rollouts, mod [M, 1, 6W] their frame's modulation. The cache
+        holds each rollout's keys, transposed, k_t [M*h, dh, L], and values v [M*h, L, dh]
+        (history prefix first, then its own frames); this frame's are written at pos..pos+K and
+        the frame attends to 0..pos+K (everything earlier and itself: frame-causal).
+
+        Keys are cached transposed so the score GEMM reads them with unit stride (about 2x
+        faster than a transposed view at these sizes). Without ``stable`` the softmax skips the
+        max subtraction (two fewer passes over the scores) and normalises after the value
+        GEMM, on [K, dh] instead of [K, L]; a score past exp's fp32 range turns the output into
+        inf/NaN, which ``_rollout_window`` detects and answers by rerunning with ``stable``."""
+        M, K, W = x.shape
         nh, dh = self.heads, W // self.heads
-        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [B, N, 1, W]
-        h = torch.addcmul(sh1, self.norm1(x), sc1)  # [B, N, K, W]
-        qkv = self.qkv(h).view(B, N, K, 3, nh, dh)
-        kv[:, :, :, :, pos:pos + K] = qkv[:, :, :, 1:].permute(3, 0, 4, 1, 2, 5)  # [2, B, h, N, K, dh]
-        q = qkv[:, :, :, 0].permute(0, 3, 1, 2, 4) * dh ** -0.5  # [B, h, N, K, dh], contiguous
-        k, v = kv[:, :, :, :, :pos + K]  # [B, h, N, Lt, dh] each
-        # plain matmuls beat the CPU flash kernel at these sizes (a few queries, <= 80 keys)
-        a = (q @ k.transpose(-1, -2)).softmax(dim=-1) @ v  # [B, h, N, K, dh]
-        a = self.proj(a.permute(0, 2, 3, 1, 4).reshape(B, N, K, W))  # [B, N, K, W]
+        end = pos + K
+        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [M, 1, W]
+        h = torch.addcmul(sh1, self.norm1(x), sc1)  # [M, K, W]
+        q, k, val = self.qkv(h).view(M, K, 3, nh, dh).unbind(2)  # 3 x [M, K, h, dh]
+        k_t.view(M, nh, dh, -1)[..., pos:end] = k.permute(0, 2, 3, 1)  # [M, h, dh, K]
+        v.view(M, nh, -1, dh)[:, :, pos:end] = val.transpose(1, 2)  # [M, h, K, dh]
+        q = q.transpose(1, 2).reshape(M * nh, K, dh).mul_(dh ** -0.5)  # [M*h, K, dh], a copy
+        s = torch.bmm(q, k_t[:, :, :end])  # [M*h, K, end]
+        if stable:
+            s = s - s.amax(dim=-1, keepdim=True)
+        e = s.exp_()  # unnormalised attention weights
+        a = torch.bmm(e, v[:, :end]).div_(e.sum(dim=-1, keepdim=True))  # [M*h, K, dh]
+        a = self.proj(a.view(M, nh, K, dh).transpose(1, 2).reshape(M, K, W))  # [M, K, W]
         x = torch.addcmul(x, g1, a)
         h = torch.addcmul(sh2, self.norm2(x), sc2)
-        return torch.addcmul(x, g2, self.mlp(h))  # [B, N, K, W]
+        return torch.addcmul(x, g2, self.mlp(h))  # [M, K, W]
 
 
 class FinalLayer(nn.Module):
@@ -411,29 +419,42 @@ class ControlPredictor(nn.Module):
                 preds.append(nxt)
                 seq = torch.cat([seq, nxt[:, None]], dim=1)
             return self.denormalize(torch.stack(preds, 1)).view(B, N, Fh, K, D)
+        return self._decode_window(hist_norm, prefix_ctrl, fut, off, stable=False)
+
+    def _decode_window(self, hist_norm: Tensor, prefix_ctrl: Tensor, fut: Tensor, off: int, stable: bool) -> Tensor:
+        """KV-cached rollout of ``_rollout_window`` from normalised history [B, H, K, D] -> [B, N, F, K, D]."""
+        B, H, K, D = hist_norm.shape
+        N, Fh = fut.shape[1:3]
+        M = B * N
         c = self.config
-        dh = c.width // c.heads
+        nh, dh = c.heads, c.width // c.heads
         P = (H - 1) * K  # history prefix tokens, the same for every candidate
-        kvs = [hist.new_empty(2, B, c.heads, N, P + Fh * K, dh) for _ in self.blocks]  # frames 0..H+F-2
+        L = P + Fh * K  # frames 0..H+F-2
+        caches = [(hist_norm.new_empty(M * nh, dh, L), hist_norm.new_empty(M * nh, L, dh)) for _ in self.blocks]
         if H > 1:  # the prefix is computed once per batch element, then broadcast to the candidates
             x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
-            mask = self.frame_causal_mask(H - 1, hist.device)
-            prefix_kv = hist.new_empty(2, B, c.heads, P, dh)
-            for blk, kv in zip(self.blocks, kvs):
-                x = blk(x, blk.modulation(cond), mask, kv_out=prefix_kv)
-                kv[:, :, :, :, :P] = prefix_kv[:, :, :, None]  # [2, B, h, N, P, dh]
+            mask = self.frame_causal_mask(H - 1, hist_norm.device)
+            for blk, (k_t, v) in zip(self.blocks, caches):
+                x, k_p, v_p = blk(x, blk.modulation(cond), mask, return_kv=True)  # k_p, v_p [B, h, P, dh]
+                k_t.view(B, N, nh, dh, L)[..., :P] = k_p.transpose(-1, -2)[:, None]
+                v.view(B, N, nh, L, dh)[:, :, :, :P] = v_p[:, None]
         # The plan's controls are known up front: one GEMM gives every block's (and the head's)
-        # modulation for all steps, [B, N, F, depth*6W + 2W].
-        block_mods, head_mod = self.modulations(self.control_condition(fut))  # depth x [B, N, F, 6W], [B, N, F, 2W]
-        cur = hist_norm[:, -1, None].expand(B, N, K, D)  # normalised state of frame H-1+j
+        # modulation for all steps.
+        block_mods, head_mod = self.modulations(self.control_condition(fut).view(M, Fh, -1))  # depth x [M, F, 6W], [M, F, 2W]
+        cur = hist_norm[:, -1, None].expand(B, N, K, D).reshape(M, K, D)  # normalised state of frame H-1+j
+        preds = []
         for j in range(Fh):
-            t = off + H - 1 + j
-            x = self.in_proj(cur) + self.type_emb + self.time_emb[t]  # [B, N, K, W]
-            for blk, mod, kv in zip(self.blocks, block_mods, kvs):
-                x = blk.decode(x, mod[:, :, j:j + 1], kv, P + j * K)
-            cur = cur + self.final.modulated(x, head_mod[:, :, j:j + 1])  # [B, N, K, D]
+            emb = self.type_emb + self.time_emb[off + H - 1 + j]  # [K, W]
+            x = self.in_proj(cur) + emb  # [M, K, W]
+            for blk, mod, (k_t, v) in zip(self.blocks, block_mods, caches):
+                x = blk.decode(x, mod[:, j:j + 1], k_t, v, P + j * K, stable)
+            cur = cur + self.final.modulated(x, head_mod[:, j:j + 1])  # [M, K, D]
             preds.append(cur)
-        return self.denormalize(torch.stack(preds, 2))  # [B, N, F, K, D]
+        out = torch.stack(preds, 1)  # [M, F, K, D]
+        if not stable and not bool(torch.isfinite(out).all()):
+            log.debug("rollout scores left exp's range; rerunning with the max-subtracted softmax")
+            return self._decode_window(hist_norm, prefix_ctrl, fut, off, stable=True)
+        return self.denormalize(out).view(B, N, Fh, K, D)
 
 
 def predictor_loss(model: ControlPredictor, pred: Tensor, target: Tensor,
