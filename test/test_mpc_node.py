@@ -176,6 +176,8 @@ def test_ranked_candidates_and_setpoint_from_a_state_stream(graph, mpc):
     values = diag_values(status)
     assert int(values["plans"]) >= 3 and values["last_fault"] == "" and status.level == bytes([0])
     assert values["encoder_model_id"] == ENCODER_ID
+    # the rollout's share of planning is reported beside the whole plan's latency
+    assert 0 < float(values["rollout_ms.p50"]) <= float(values["plan_ms.p50"])
 
 
 def test_capture_goal_service(graph, mpc):

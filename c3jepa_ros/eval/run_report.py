@@ -227,6 +227,10 @@ def print_report(report: dict[str, Any]) -> None:
         lines.append(f"/mpc/ranked_candidates {r['count']} plans, {r.get('rate_hz', 0):.2f} Hz, "
                      f"{r['candidates_evaluated']} candidates, planning p50 {r['planning_ms']['p50']:.1f} ms / "
                      f"p95 {r['planning_ms']['p95']:.1f} ms, overruns {r['deadline_overruns']}")
+        diag = report.get("diagnostics_last", {}).get("mpc_node: mpc ranking", {})
+        if "rollout_ms.p50" in diag:  # the node's own rolling window (last 200 plans)
+            lines.append(f"  of which predictor rollout p50 {float(diag['rollout_ms.p50']):.1f} ms / "
+                         f"p95 {float(diag['rollout_ms.p95']):.1f} ms (mpc_node diagnostics)")
         lines.append(f"  best candidate from {r['best_source']}; best cost first {r['best_cost']['first']:.3f} "
                      f"-> last {r['best_cost']['last']:.3f}; median spread best..K {r['cost_spread_median']:.3f}")
     else:

@@ -79,6 +79,9 @@ class MpcPipeline:
         self.last_fault: Fault | None = None
         self._restart_cause = ""  # why the history was last restarted ("" at start-up)
         self.plan_time = RollingStats()
+        # the rollout's share of each plan: tells an operator whether a slow plan is the
+        # predictor (CPU contention, candidate count) or the rest (sampling, costs, the QP)
+        self.rollout_time = RollingStats()
         self.plan_rate = RateMeter()
         self._lock = threading.RLock()  # callbacks (commands, goal) vs the planning thread
 
@@ -199,6 +202,7 @@ class MpcPipeline:
             self.counts["plans"] += 1
             self.counts["overruns"] += int(bool(getattr(result, "deadline_overrun", False)))
             self.plan_time.add(getattr(result, "latency_s", float("nan")))
+            self.rollout_time.add(getattr(result, "timings", {}).get("rollout", float("nan")))
             self.plan_rate.tick(request.now_ns / NS)
             status = getattr(result, "setpoint_status", "ok")
             if status != "ok":
@@ -228,4 +232,5 @@ class MpcPipeline:
                     "last_fault": f"{self.last_fault.reason}: {self.last_fault.detail}" if self.last_fault else "",
                     "command_faults": "; ".join(self.command_faults.values()),
                     "history": len(self.history), "goal": self.goal_source or "none",
-                    "plan_ms": self.plan_time.summary(1e3), "rate_hz": self.plan_rate.rate()}
+                    "plan_ms": self.plan_time.summary(1e3), "rollout_ms": self.rollout_time.summary(1e3),
+                    "rate_hz": self.plan_rate.rate()}
