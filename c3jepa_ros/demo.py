@@ -64,8 +64,11 @@ def _spawn(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    # SIGTERM, not SIGINT: a demo started in the background of a non-interactive shell (a CI
+    # script, `c3 demo &`) hands its children SIGINT ignored, so the recorder never closed its
+    # bag and was killed. The nodes (rclpy's handler) and the recorder both end cleanly on SIGTERM.
     if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(signal.SIGTERM)
         try:
             proc.wait(timeout)
         except subprocess.TimeoutExpired:
