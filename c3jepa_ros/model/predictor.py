@@ -164,14 +164,15 @@ class AdaLNBlock(nn.Module):
         faster than a transposed view at these sizes). Without ``stable`` the softmax skips the
         max subtraction (two fewer passes over the scores) and normalises after the value
         GEMM, on [K, dh] instead of [K, L]; a score past exp's fp32 range turns the output into
-        inf/NaN, which ``_rollout_window`` detects and answers by rerunning with ``stable``."""
+        inf/NaN, which ``ControlPredictor._decode_window`` detects and answers by rerunning the
+        window with ``stable``."""
         M, K, W = x.shape
         nh, dh = self.heads, W // self.heads
         end = pos + K
         # functional calls, not module calls: this runs depth x steps times per rollout and the
         # module __call__ machinery is a measurable share of it at MPC batch sizes
         sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [M, 1, W]
-        h = torch.addcmul(sh1, F.layer_norm(x, (W,), eps=1e-6), sc1)  # [M, K, W]
+        h = torch.addcmul(sh1, F.layer_norm(x, (W,), eps=self.norm1.eps), sc1)  # [M, K, W]
         q, k, val = F.linear(h, self.qkv.weight, self.qkv.bias).view(M, K, 3, nh, dh).unbind(2)  # 3 x [M, K, h, dh]
         k_t.view(M, nh, dh, -1)[..., pos:end] = k.permute(0, 2, 3, 1)  # [M, h, dh, K]
         v.view(M, nh, -1, dh)[:, :, pos:end] = val.transpose(1, 2)  # [M, h, K, dh]
@@ -183,7 +184,7 @@ class AdaLNBlock(nn.Module):
         a = torch.bmm(e, v[:, :end]).div_(e.sum(dim=-1, keepdim=True))  # [M*h, K, dh]
         a = F.linear(a.view(M, nh, K, dh).transpose(1, 2).reshape(M, K, W), self.proj.weight, self.proj.bias)
         x = torch.addcmul(x, g1, a)  # [M, K, W]
-        h = torch.addcmul(sh2, F.layer_norm(x, (W,), eps=1e-6), sc2)
+        h = torch.addcmul(sh2, F.layer_norm(x, (W,), eps=self.norm2.eps), sc2)
         fc1, fc2 = self.mlp[0], self.mlp[2]
         h = F.linear(F.gelu(F.linear(h, fc1.weight, fc1.bias)), fc2.weight, fc2.bias)
         return torch.addcmul(x, g2, h)  # [M, K, W]
