@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import torch
 
 from c3jepa_ros.checkpoints import default_stem
@@ -78,9 +79,9 @@ def main() -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown()
-    times.sort()
-    print(f"{mode} rate {rate:g} Hz: rollout median {1e3 * times[len(times) // 2]:.1f} ms, "
-          f"p95 {1e3 * times[int(0.95 * (len(times) - 1))]:.1f} ms, messages received {received}")
+    ms = 1e3 * np.asarray(times)  # the same statistics as c3jepa bench
+    print(f"{mode} rate {rate:g} Hz: rollout median {np.median(ms):.1f} ms, "
+          f"p95 {np.percentile(ms, 95):.1f} ms, messages received {received}")
     return 0
 
 
