@@ -128,11 +128,34 @@ def test_binding_learns_on_synthetic_features(data, tmp_path):
     assert m["target_group_dice"] > 0.5 and m["gripper_group_dice"] > 0.5
     for key in ("feature_mse", "target_decoder_dice", "target_heldout_dice", "target_heldout_dice_floor",
                 "gripper_heldout_feature_mse", "target_rankme", "target_token_cos_consecutive",
-                "target_heldout_dice_rear", "gripper_identity_agreement"):
+                "target_heldout_dice_rear", "gripper_identity_agreement", "target_group_precision_pooled",
+                "gripper_group_recall_pooled"):
         assert m[key] is not None and np.isfinite(m[key]), key
     assert 1.0 <= m["target_rankme"] <= 32.0
     # This release has caches but no recordings on disk: the anchor reference says it skipped.
     assert len(res["reference"]["anchor_reference_skipped"]) == 1
+
+
+def test_bound_mask_dice_loss_rewards_overlap_not_recall():
+    anchors = torch.zeros(1, 1, 1, 10, 4)
+    anchors[..., 0] = 1.0
+    anchors[..., 2, :] = torch.tensor([0.0, 1.0, 0.0, 0.0])  # the target owns patch 2
+    valid = torch.ones(1, 1, 1)
+
+    def assign(target_patches):
+        a = torch.zeros(1, 1, 1, 6, 10)
+        a[..., 3, :] = 1.0  # free slot
+        for p in target_patches:
+            a[..., :, p] = 0.0
+            a[..., 0, p] = 1.0
+        return a
+
+    exact = train_encoder.bound_mask_dice_loss(assign([2]), anchors, valid)
+    greedy = train_encoder.bound_mask_dice_loss(assign([1, 2, 3]), anchors, valid)
+    # Gripper absent from the anchor: only the target's Dice counts (exact -> 0).
+    assert float(exact) == pytest.approx(0.0, abs=1e-6)
+    assert float(greedy) == pytest.approx(1.0 - 2 / 4, abs=1e-6)  # full recall, precision 1/3
+    assert float(train_encoder.bound_mask_dice_loss(assign([2]), anchors, torch.zeros(1, 1, 1))) == 0.0
 
 
 def test_anchor_reference_scores_the_degraded_anchors_against_the_labels():

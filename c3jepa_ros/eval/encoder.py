@@ -11,7 +11,8 @@ variants pool intersections and sizes over all counted frames.
 - group Dice (task-group Dice): prediction p = patches whose slot-attention argmax is the
   object's slot (identity as the model assigns it); Dice = 2 sum(p g) / (sum p + sum g). ``group_dice_best_slot`` instead takes, per object, the
   single slot index with the best mean Dice (an oracle matching, reported so the unguided
-  arm is not judged only on slot order).
+  arm is not judged only on slot order). ``group_precision_pooled`` / ``group_recall_pooled``:
+  the claimed patches that the object owns, and the owned patches that are claimed.
 - decoder Dice: same formula with p = sigmoid(merge-decoder mask logit) > 0.5, the merge
   decoder D_v applied to the token fused over all present views, for every view v.
 - feature MSE: slot decoder reconstruction vs frozen features, mean over patches and dims.
@@ -103,6 +104,11 @@ class Acc:
         self.ratio[f"{key}_pooled"] = [num + float(2 * ((p * g).sum(-1) * m).sum()),
                                        den + float(((p.sum(-1) + g.sum(-1)) * m).sum())]
 
+    def add_ratio(self, key: str, num: torch.Tensor, den: torch.Tensor) -> None:
+        """Pooled ratio sum(num) / sum(den) under ``key``."""
+        n, d = self.ratio.setdefault(key, [0.0, 0.0])
+        self.ratio[key] = [n + float(num.double().sum()), d + float(den.double().sum())]
+
     def result(self) -> dict[str, float | None]:
         out = {k: (self.s[k] / self.n[k] if self.n[k] else None) for k in self.s}
         out.update({k: (num / den if den else None) for k, (num, den) in self.ratio.items()})
@@ -126,6 +132,9 @@ def evaluate_recording(enc, d: dict, acc: Acc, fused_store: dict) -> None:
         seen = valid & (g.sum(-1) >= 1)  # [T, V]
         own = (assign == idx[..., o:o + 1]).float()  # [T, V, P] group mask of the identified slot
         acc.add_dice(f"{name}_group_dice", own, g, seen)
+        hit = (own * g).sum(-1) * seen  # [T, V] patches both claimed and owned
+        acc.add_ratio(f"{name}_group_precision_pooled", hit, own.sum(-1) * seen)
+        acc.add_ratio(f"{name}_group_recall_pooled", hit, g.sum(-1) * seen)
         for k in range(m.num_slots):
             acc.add(f"{name}_slot{k}_dice", soft_dice((assign == k).float(), g), seen)
         acc.add(f"{name}_identity_agreement", (idx[..., o] == slot).float(), pres)

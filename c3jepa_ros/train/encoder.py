@@ -35,7 +35,9 @@ DEFAULTS: dict = {
     "arm": "full", "release": "/work/data/release-dev", "features": "/work/data/features-dev",
     "backbone": {"kind": "small", "checkpoint": "c3jepa_ros/checkpoints/backbone", "path": None, "image_size": None},
     "model": {k: v for k, v in MODEL_DEFAULTS.items() if k not in ("feature_dim", "grid", "cameras")},
-    "losses": {"feat": 1.0, "bind": 1.0, "merge": 1.0, "timesim": 0.10, "vis": 0.20, "sigreg": 0.03},
+    # bind_dice: optional soft-Dice binding term (0 = the paper's L_bind alone; ENCODER.md (i)).
+    "losses": {"feat": 1.0, "bind": 1.0, "merge": 1.0, "timesim": 0.10, "vis": 0.20, "sigreg": 0.03,
+               "bind_dice": 0.0},
     "anchors": True, "holdout": True, "vis_threshold": 0.002, "sigreg_projections": 1024,
     "window": 6, "batch": 8, "lr": 4e-4, "weight_decay": 0.01, "warmup": 100, "steps": 3000, "grad_clip": 1.0,
     "time_budget_s": 0, "threads": 2, "device": "auto", "seed": 0, "log_every": 20, "ckpt_every": 200,
@@ -105,6 +107,22 @@ def fusion_plan(present: torch.Tensor, cfg: dict, ref_view: int, gen: torch.Gene
     return target, allowed, usable
 
 
+def bound_mask_dice_loss(assign: torch.Tensor, anchors: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """1 - soft Dice of the target and gripper slots' masks against the anchors' fractions.
+
+    assign [B, T, V, K, P] (attention or alpha, summing to 1 over K), anchors [B, T, V, P, 4]
+    (bg, target, gripper, frame), valid [B, T, V] float. The class balance of L_bind trades
+    precision for recall (the shipped encoder's target slot claims about 3x the target's
+    patches, ENCODER.md (i)); Dice rewards the overlap itself. Frames whose anchor lacks
+    the object give Dice no gradient, so they are left out here and to the CE term.
+    """
+    pred = assign[:, :, :, [TARGET, GRIPPER]]  # [B, T, V, 2, P]
+    ref = anchors[..., 1:3].permute(0, 1, 2, 4, 3)  # [B, T, V, 2, P]
+    dice = 2 * (pred * ref).sum(-1) / (pred.sum(-1) + ref.sum(-1)).clamp_min(1e-6)  # [B, T, V, 2]
+    has = valid[..., None] * (ref.sum(-1) >= 0.5).float()  # [B, T, V, 2]
+    return ((1.0 - dice) * has).sum() / has.sum().clamp_min(1.0)
+
+
 def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.Tensor, cfg: dict,
                    sigreg: SIGReg) -> dict[str, torch.Tensor]:
     """All loss terms (unweighted) and their weighted sum under ``total``."""
@@ -140,6 +158,9 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     losses["bind_alpha"] = group_ce(out["alpha"])
     losses["identity"] = masked_mean(id_ce.mean(-1), presf)
     losses["bind"] = 0.5 * (losses["bind_attn"] + losses["bind_alpha"]) + losses["identity"]
+
+    losses["bind_dice"] = 0.5 * (bound_mask_dice_loss(out["attn"], anchors, valid)
+                                 + bound_mask_dice_loss(out["alpha"], anchors, valid))
     # L_timesim: consecutive token states of the same slot stay close (cosine).
     tok = out["tokens"]  # [B, T, V, K, D]
     cos = F.cosine_similarity(tok[:, 1:], tok[:, :-1], dim=-1).mean(-1)  # [B, T-1, V]
@@ -176,8 +197,8 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     losses["sigreg"] = sigreg(z.float())
     w = dict(cfg["losses"])
     if not cfg["anchors"]:
-        w["bind"] = 0.0
-    losses["total"] = sum(w[k] * losses[k] for k in ("feat", "bind", "merge", "timesim", "vis", "sigreg"))
+        w["bind"] = w["bind_dice"] = 0.0
+    losses["total"] = sum(w[k] * losses[k] for k in ("feat", "bind", "bind_dice", "merge", "timesim", "vis", "sigreg"))
     return losses
 
 
