@@ -31,6 +31,7 @@ COMMANDS: dict[tuple[str | None, str], tuple[str, str]] = {
     ("train", "encoder"): ("c3jepa_ros.train.encoder", "train the OCPD slot encoder"),
     ("train", "predictor"): ("c3jepa_ros.train.predictor", "train the control-conditioned predictor"),
     ("eval", "encoder"): ("c3jepa_ros.eval.encoder", "representation metrics (Dice, held-out view, rank)"),
+    ("eval", "encoder-arms"): ("c3jepa_ros.eval.encoder_arms", "paired recording-bootstrap CIs between two encoder evaluations"),
     ("eval", "anchors"): ("c3jepa_ros.eval.anchors", "weak anchors' own group Dice at several patch grids"),
     ("eval", "predictor"): ("c3jepa_ros.eval.predictor", "prediction and rollout evidence"),
     ("eval", "probe"): ("c3jepa_ros.eval.probe", "do the tokens carry control-driven change (ridge / MLP probes)"),

@@ -18,5 +18,5 @@ batch: 8
 lr: 4.0e-4
 warmup: 100
 steps: 800
-threads: 2
+threads: 1
 out: out/arms_anchored/binddice

@@ -132,6 +132,8 @@ def test_binding_learns_on_synthetic_features(data, tmp_path):
                 "gripper_group_recall_pooled"):
         assert m[key] is not None and np.isfinite(m[key]), key
     assert 1.0 <= m["target_rankme"] <= 32.0
+    s, n = res["per_recording"]["d"]["feature_mse"]  # one test recording: its sums give the metric
+    assert s / n == pytest.approx(m["feature_mse"])
     # This release has caches but no recordings on disk: the anchor reference says it skipped.
     assert len(res["reference"]["anchor_reference_skipped"]) == 1
 

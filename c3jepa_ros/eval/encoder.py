@@ -6,7 +6,8 @@ All references are the exact privileged label masks downsampled to the patch gri
 majority label (the label with the largest area in the patch; g = 1 where it is the
 object). A frame of a view counts for an object when its mask exists and the object owns
 at least one patch. Dice values are per-frame means over counted frames; ``*_pooled``
-variants pool intersections and sizes over all counted frames.
+variants pool intersections and sizes over all counted frames. ``per_recording`` holds each
+metric's [sum, count] per recording, for ``c3jepa eval encoder-arms`` (paired bootstrap CIs).
 
 - group Dice (task-group Dice): prediction p = patches whose slot-attention argmax is the
   object's slot (identity as the model assigns it); Dice = 2 sum(p g) / (sum p + sum g). ``group_dice_best_slot`` instead takes, per object, the
@@ -108,6 +109,20 @@ class Acc:
         """Pooled ratio sum(num) / sum(den) under ``key``."""
         n, d = self.ratio.setdefault(key, [0.0, 0.0])
         self.ratio[key] = [n + float(num.double().sum()), d + float(den.double().sum())]
+
+    def merge(self, other: "Acc") -> None:
+        for k in other.s:
+            self.s[k] = self.s.get(k, 0.0) + other.s[k]
+            self.n[k] = self.n.get(k, 0.0) + other.n[k]
+        for k, (num, den) in other.ratio.items():
+            n0, d0 = self.ratio.get(k, [0.0, 0.0])
+            self.ratio[k] = [n0 + num, d0 + den]
+
+    def sums(self) -> dict[str, list[float]]:
+        """Every metric as [sum, count] (or [numerator, denominator] for pooled ones)."""
+        out = {k: [self.s[k], self.n[k]] for k in self.s if "_slot" not in k}
+        out.update({k: list(v) for k, v in self.ratio.items()})
+        return dict(sorted(out.items()))
 
     def result(self) -> dict[str, float | None]:
         out = {k: (self.s[k] / self.n[k] if self.n[k] else None) for k in self.s}
@@ -212,9 +227,13 @@ def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", f
     from c3jepa_ros.data.recording import load_recording
 
     acc, ref, fused, t0, states, skipped = Acc(), Acc(), {}, time.time(), 0, []
+    per_recording = {}
     for entry in entries:
         d = recording_arrays(enc, entry, release, manifest, Path(feature_dir) if feature_dir else None)
-        evaluate_recording(enc, d, acc, fused)
+        rec_acc = Acc()
+        evaluate_recording(enc, d, rec_acc, fused)
+        acc.merge(rec_acc)
+        per_recording[entry.id] = rec_acc.sums()
         if with_anchor_reference:
             try:
                 rec = load_recording(release / entry.path, cameras=tuple(manifest.cameras), state_dt=manifest.state_dt)
@@ -241,7 +260,10 @@ def evaluate(checkpoint: str | Path, release: str | Path, split: str = "test", f
             "arm": json.loads(Path(str(checkpoint) + ".json").read_text()).get("arm"),
             "release": str(release), "split": split, "recordings": len(entries), "states": states,
             "eval_s": round(time.time() - t0, 1), "metrics": metrics,
-            "reference": {**ref.result(), "anchor_reference_skipped": skipped}}
+            "reference": {**ref.result(), "anchor_reference_skipped": skipped},
+            # [sum, count] per metric and recording: the recording-level bootstrap of
+            # ``c3jepa eval encoder-arms`` resamples these
+            "per_recording": per_recording}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

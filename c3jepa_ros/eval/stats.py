@@ -71,3 +71,27 @@ def paired_bootstrap(a: Sequence[float], b: Sequence[float], groups: Sequence, n
             "diff": diff, "ratio": ratio, "n": int(av.size), "n_recordings": R,
             "excludes_zero": bool(diff["lo"] > 0 or diff["hi"] < 0),
             "excludes_one": bool(ratio["lo"] > 1 or ratio["hi"] < 1)}
+
+
+def paired_bootstrap_sums(sums_a: Sequence[float], counts_a: Sequence[float], sums_b: Sequence[float],
+                          counts_b: Sequence[float], n_boot: int = 1000, alpha: float = 0.05,
+                          seed: int = 0) -> dict[str, object]:
+    """Like ``paired_bootstrap`` from per-recording sums and counts [R] of two arms scored on
+    the same recordings: each replicate draws recordings with replacement and pools both
+    arms' sums over the same draw, so a - b and a / b get recording-level CIs."""
+    sa, na, sb, nb = (np.asarray(x, np.float64) for x in (sums_a, counts_a, sums_b, counts_b))
+    if not (sa.shape == na.shape == sb.shape == nb.shape) or sa.ndim != 1:
+        raise ValueError("paired_bootstrap_sums: sums and counts must be equal-length vectors")
+    R = sa.size
+    if R == 0 or na.sum() == 0 or nb.sum() == 0:
+        nan = {"mean": float("nan"), "lo": float("nan"), "hi": float("nan")}
+        return {"a": nan, "b": nan, "diff": nan, "ratio": nan, "n_recordings": R,
+                "excludes_zero": False, "excludes_one": False}
+    w = _replicates(R, n_boot, seed)  # [n_boot, R]
+    ma, mb = (w @ sa) / np.maximum(w @ na, 1e-12), (w @ sb) / np.maximum(w @ nb, 1e-12)  # [n_boot]
+    pa, pb = sa.sum() / na.sum(), sb.sum() / nb.sum()
+    diff = _summary(pa - pb, ma - mb, alpha)
+    ratio = _summary(pa / pb if pb else float("nan"), ma / np.where(mb == 0, np.nan, mb), alpha)
+    return {"a": _summary(pa, ma, alpha), "b": _summary(pb, mb, alpha), "diff": diff, "ratio": ratio,
+            "n_recordings": R, "excludes_zero": bool(diff["lo"] > 0 or diff["hi"] < 0),
+            "excludes_one": bool(ratio["lo"] > 1 or ratio["hi"] < 1)}
