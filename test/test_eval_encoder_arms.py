@@ -41,6 +41,8 @@ def test_pairing_refuses_other_data_and_old_evaluations():
     del old["per_recording"]
     with pytest.raises(encoder_arms.ArmsError, match="per_recording"):
         encoder_arms.compare(old, a)
+    with pytest.raises(encoder_arms.ArmsError, match="not in both"):
+        encoder_arms.compare(a, a, keys=("gripper_group_dice",))
     with pytest.raises(encoder_arms.ArmsError, match="different data"):
         encoder_arms.compare(a, {**a, "split": "val"})
 

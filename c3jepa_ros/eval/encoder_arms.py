@@ -52,7 +52,7 @@ def compare(a: dict, b: dict, keys=DEFAULT_KEYS, n_boot: int = 1000, seed: int =
         rows = [(a["per_recording"][r].get(key), b["per_recording"][r].get(key)) for r in recs]
         rows = [(x, y) for x, y in rows if x is not None and y is not None]
         if not rows:
-            raise ArmsError(f"metric {key!r} is in neither evaluation's per-recording sums")
+            raise ArmsError(f"metric {key!r} is not in both evaluations' per-recording sums")
         res = paired_bootstrap_sums([x[0] for x, _ in rows], [x[1] for x, _ in rows],
                                     [y[0] for _, y in rows], [y[1] for _, y in rows], n_boot=n_boot, seed=seed)
         better = None

@@ -8,6 +8,7 @@ which is what makes a ratio or a difference CI meaningful.
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import numpy as np
@@ -91,7 +92,9 @@ def paired_bootstrap_sums(sums_a: Sequence[float], counts_a: Sequence[float], su
     ma, mb = (w @ sa) / np.maximum(w @ na, 1e-12), (w @ sb) / np.maximum(w @ nb, 1e-12)  # [n_boot]
     pa, pb = sa.sum() / na.sum(), sb.sum() / nb.sum()
     diff = _summary(pa - pb, ma - mb, alpha)
-    ratio = _summary(pa / pb if pb else float("nan"), ma / np.where(mb == 0, np.nan, mb), alpha)
+    with warnings.catch_warnings():  # an arm scoring 0 on every draw has no ratio; its NaN CI needs no warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        ratio = _summary(pa / pb if pb else float("nan"), ma / np.where(mb == 0, np.nan, mb), alpha)
     return {"a": _summary(pa, ma, alpha), "b": _summary(pb, mb, alpha), "diff": diff, "ratio": ratio,
             "n_recordings": R, "excludes_zero": bool(diff["lo"] > 0 or diff["hi"] < 0),
             "excludes_one": bool(ratio["lo"] > 1 or ratio["hi"] < 1)}
