@@ -4,7 +4,7 @@
         --release /work/data/release --features /work/data/features-anchored \
         --json out/results/group_mask_bias.json
 
-A diagnostic for docs/ENCODER.md (i), not a change to the encoder: the group mask of an
+A diagnostic for docs/ENCODER.md (j), not a change to the encoder: the group mask of an
 object is the patches whose slot-attention argmax is its slot; here a bias b is added to that
 slot's log-attention before the argmax (b < 0 claims fewer patches). The bias with the best
 per-frame Dice is chosen on the val split and then read off the test split, so the test
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from c3jepa_ros.data.manifest import load_manifest
-from c3jepa_ros.eval.encoder import OBJECTS, recording_arrays
+from c3jepa_ros.eval.encoder import OBJECTS, recording_arrays, soft_dice
 from c3jepa_ros.model.encoder import load_encoder
 
 BIASES = np.round(np.arange(-6.0, 3.01, 0.5), 2)
@@ -49,7 +49,7 @@ def sweep(enc, release: Path, features: Path | None, split: str) -> dict:
             for i, b in enumerate(BIASES):
                 claimed = ((log_attn + float(b) * slot).argmax(2) == idx[..., o:o + 1]).float()  # [T, V, P]
                 hit, n_claimed, n_owned = (claimed * owned).sum(-1), claimed.sum(-1), owned.sum(-1)
-                dice = 2 * hit / (n_claimed + n_owned).clamp_min(1e-6)
+                dice = soft_dice(claimed, owned)  # [T, V]
                 sums[name][i] += [float((x * seen).sum()) for x in (hit, n_claimed, n_owned, dice)]
     result = {}
     for name, s in sums.items():

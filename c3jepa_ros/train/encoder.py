@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from c3jepa_ros.data.features import FeatureCacheError, cache_release_features, load_cache, read_meta
+from c3jepa_ros.eval.encoder import soft_dice
 from c3jepa_ros.model.backbone import load_backbone
 from c3jepa_ros.model.checkpoint import save_checkpoint
 from c3jepa_ros.model.encoder import CONFIG_KEYS, FRAME, GRIPPER, MODEL_DEFAULTS, TARGET, OcpdModel
@@ -35,7 +36,7 @@ DEFAULTS: dict = {
     "arm": "full", "release": "/work/data/release-dev", "features": "/work/data/features-dev",
     "backbone": {"kind": "small", "checkpoint": "c3jepa_ros/checkpoints/backbone", "path": None, "image_size": None},
     "model": {k: v for k, v in MODEL_DEFAULTS.items() if k not in ("feature_dim", "grid", "cameras")},
-    # bind_dice: optional soft-Dice binding term (0 = the paper's L_bind alone; ENCODER.md (i)).
+    # bind_dice: optional soft-Dice binding term (0 = the paper's L_bind alone; ENCODER.md (j)).
     "losses": {"feat": 1.0, "bind": 1.0, "merge": 1.0, "timesim": 0.10, "vis": 0.20, "sigreg": 0.03,
                "bind_dice": 0.0},
     "anchors": True, "holdout": True, "vis_threshold": 0.002, "sigreg_projections": 1024,
@@ -113,12 +114,12 @@ def bound_mask_dice_loss(assign: torch.Tensor, anchors: torch.Tensor, valid: tor
     assign [B, T, V, K, P] (attention or alpha, summing to 1 over K), anchors [B, T, V, P, 4]
     (bg, target, gripper, frame), valid [B, T, V] float. The class balance of L_bind trades
     precision for recall (the shipped encoder's target slot claims about 3x the target's
-    patches, ENCODER.md (i)); Dice rewards the overlap itself. Frames whose anchor lacks
+    patches, ENCODER.md (j)); Dice rewards the overlap itself. Frames whose anchor lacks
     the object give Dice no gradient, so they are left out here and to the CE term.
     """
     pred = assign[:, :, :, [TARGET, GRIPPER]]  # [B, T, V, 2, P]
     ref = anchors[..., 1:3].permute(0, 1, 2, 4, 3)  # [B, T, V, 2, P]
-    dice = 2 * (pred * ref).sum(-1) / (pred.sum(-1) + ref.sum(-1)).clamp_min(1e-6)  # [B, T, V, 2]
+    dice = soft_dice(pred, ref)  # [B, T, V, 2]
     has = valid[..., None] * (ref.sum(-1) >= 0.5).float()  # [B, T, V, 2]
     return ((1.0 - dice) * has).sum() / has.sum().clamp_min(1.0)
 
@@ -158,7 +159,6 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     losses["bind_alpha"] = group_ce(out["alpha"])
     losses["identity"] = masked_mean(id_ce.mean(-1), presf)
     losses["bind"] = 0.5 * (losses["bind_attn"] + losses["bind_alpha"]) + losses["identity"]
-
     losses["bind_dice"] = 0.5 * (bound_mask_dice_loss(out["attn"], anchors, valid)
                                  + bound_mask_dice_loss(out["alpha"], anchors, valid))
     # L_timesim: consecutive token states of the same slot stay close (cosine).
@@ -187,8 +187,8 @@ def compute_losses(out: dict, batch: dict, target: torch.Tensor, usable: torch.T
     feat_term = (region * err).sum(-1) / region.sum(-1).clamp_min(1.0)  # [B, T, 2]
     # Mask term: BCE plus soft-Dice loss; BCE alone predicts "absent" for small objects.
     m_prob, r = out["merge_logits"].sigmoid(), region.clamp(0, 1)  # [B, T, 2, P]
-    dice = 2 * (m_prob * r).sum(-1) / (m_prob.sum(-1) + r.sum(-1)).clamp_min(eps)  # [B, T, 2]
-    mask_term = F.binary_cross_entropy_with_logits(out["merge_logits"], r, reduction="none").mean(-1) + 1 - dice
+    mask_term = (F.binary_cross_entropy_with_logits(out["merge_logits"], r, reduction="none").mean(-1)
+                 + 1 - soft_dice(m_prob, r))  # [B, T, 2]
     losses["merge"] = masked_mean(feat_term + mask_term, q)
     # SIGReg over (time, samples, dim): every slot token and the fused tokens; fp32.
     b, t = tok.shape[:2]
