@@ -19,7 +19,7 @@ setup(
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
     package_data={
-        "c3jepa_ros": ["checkpoints/*.safetensors", "checkpoints/*.json", "sim/assets/*"],
+        "c3jepa_ros": ["checkpoints/*.safetensors", "checkpoints/*.json", "sim/assets/*", "model/csrc/*.cpp"],
     },
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{package_name}"]),

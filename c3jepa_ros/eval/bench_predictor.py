@@ -8,7 +8,10 @@ matmul rate measured in the same run; peak memory of the predictor: its weights 
 largest rise of the process's resident set over a forward and the 64-candidate rollout (the
 issue's size; the KV cache grows with the candidates), read from the kernel's VmHWM after
 resetting it through /proc/self/clear_refs, on Linux CPU; ``torch.cuda.max_memory_allocated``
-over the whole run on GPU. Timed calls run with nothing traced: Python
+over the whole run on GPU. On an AVX-512 CPU the rollouts run on the fused decode kernels
+(``model/decode_kernels.py``); ``decode_kernels`` says which path ran, and
+``rollout_plain_ops`` repeats the 64-candidate rollout on the plain PyTorch ops in the same
+run. Timed calls run with nothing traced: Python
 allocation tracing (tracemalloc) slows every op and, not seeing torch's allocator, measured the
 wrong thing. The 1-minute load average is recorded because the CPU is shared.
 """
@@ -29,6 +32,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from c3jepa_ros.model import decode_kernels
 from c3jepa_ros.model.predictor import ControlPredictor, count_parameters, load_predictor
 
 
@@ -117,17 +121,22 @@ def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16
 
     ts = timed(forward, reps, device)
     res["forward_batch1_ms"] = {"median": 1e3 * float(np.median(ts)), "p95": 1e3 * float(np.percentile(ts, 95))}
-    rows = []
-    for n in candidates:
+    def rollout_row(n: int) -> dict:
         fut = (torch.rand(1, n, F, 18, generator=g) * 2 - 1).to(device)
         call = lambda: model.rollout(states[:, :H], ctrl[:, :H], fut)  # noqa: E731
         flops = count_flops(call)
         ts = timed(call, reps, device)
         med = float(np.median(ts))
-        rows.append({"candidates": n, "steps": F, "median_ms": 1e3 * med, "p95_ms": 1e3 * float(np.percentile(ts, 95)),
-                     "states_per_s": n * F / med, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
-                     "fraction_of_matmul_rate": flops / med / rate})
-    res["rollout"] = rows
+        return {"candidates": n, "steps": F, "median_ms": 1e3 * med, "p95_ms": 1e3 * float(np.percentile(ts, 95)),
+                "states_per_s": n * F / med, "gflop": flops / 1e9, "gflops_per_s": flops / med / 1e9,
+                "fraction_of_matmul_rate": flops / med / rate}
+
+    res["rollout"] = [rollout_row(n) for n in candidates]
+    res["decode_kernels"] = decode_kernels.status()
+    if device.type == "cpu" and decode_kernels.fused_ops(states[0, 0], c.heads, c.n_tokens) is not None:
+        # the same 64-candidate rollout on the plain PyTorch ops, in the same run, for the gain
+        with decode_kernels.disabled():
+            res["rollout_plain_ops"] = rollout_row(min(candidates, key=lambda n: abs(n - 64)))
     res["model_mb"] = model_mb(model)
     if device.type == "cpu":
         n64 = min(candidates, key=lambda n: abs(n - 64))
@@ -162,5 +171,7 @@ def main(args: argparse.Namespace) -> int:
     Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
     print(f"{res['parameters']} params; forward {res['forward_batch1_ms']['median']:.2f} ms; " + "; ".join(
         f"{r['candidates']}x{r['steps']}: {r['median_ms']:.1f} ms ({r['fraction_of_matmul_rate']:.1%} of matmul)"
-        for r in res["rollout"]))
+        for r in res["rollout"]) + f"; decode: {res['decode_kernels']}" + (
+        f" (plain ops: {res['rollout_plain_ops']['median_ms']:.1f} ms, "
+        f"{res['rollout_plain_ops']['fraction_of_matmul_rate']:.1%})" if "rollout_plain_ops" in res else ""))
     return 0

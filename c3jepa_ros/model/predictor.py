@@ -21,7 +21,8 @@ of frame t see frames <= t, all tokens of their own frame included); an MLP embe
 (zero-initialised as in DiT, so every block starts as the identity). The head predicts the
 change of each token in a normalised token space, so the untrained model is persistence.
 Rollouts are autoregressive on the model's own predictions with a key/value cache: each
-step computes only the new frame's 5 tokens. Rollouts longer than the trained window are
+step computes only the new frame's 5 tokens. On an AVX-512 CPU the cached decode runs on
+fused kernels (``model/decode_kernels.py``; same results within fp32 rounding). Rollouts longer than the trained window are
 re-anchored on the last H states (documented in docs/PREDICTOR.md).
 """
 
@@ -34,6 +35,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from c3jepa_ros.model import decode_kernels
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +168,7 @@ class AdaLNBlock(nn.Module):
         max subtraction (two fewer passes over the scores) and normalises after the value
         GEMM, on [K, dh] instead of [K, L]; a score past exp's fp32 range turns the output into
         inf/NaN, which ``ControlPredictor._decode_window`` detects and answers by rerunning the
-        window with ``stable``."""
+        window with ``stable``. ``decode_fused`` is the same step with the fused CPU kernels."""
         M, K, W = x.shape
         nh, dh = self.heads, W // self.heads
         end = pos + K
@@ -188,6 +191,33 @@ class AdaLNBlock(nn.Module):
         fc1, fc2 = self.mlp[0], self.mlp[2]
         h = F.linear(F.gelu(F.linear(h, fc1.weight, fc1.bias)), fc2.weight, fc2.bias)
         return torch.addcmul(x, g2, h)  # [M, K, W]
+
+    def decode_fused(self, x: Tensor, pending: tuple[Tensor, ...] | None, mod: Tensor,
+                     prefix: tuple[Tensor, Tensor], cache: tuple[Tensor, Tensor], pos: int,
+                     ops) -> tuple[Tensor, tuple[Tensor, ...]]:
+        """``decode`` on the fused CPU kernels (``ops`` = ``decode_kernels.fused_ops(...)``).
+
+        Same result as ``decode``, with the keys and values split in two: ``prefix`` holds the
+        history prefix once per history (k [B*h, dh, P] transposed, v [B*h, P, dh]), ``cache``
+        the candidate's own frames (k_t [M*h, dh, L], v [M*h, L, dh]), this frame written at
+        pos..pos+K. Each residual, and the bias of the layer that feeds it, is folded into the
+        layer norm that follows: the block's last residual comes back unapplied as ``pending`` =
+        (MLP output before its bias [M, K, W], that bias [W], gate [M, 1, W]) for the next
+        block's (or the head's) norm; ``pending`` in is the previous block's (None for the
+        first). The qkv bias is added inside the attention kernel, which uses the
+        max-subtracted softmax (no ``stable`` rerun). The dense layers run without bias, so no
+        output is first filled with it."""
+        M, K, W = x.shape
+        sh1, sc1, g1, sh2, sc2, g2 = mod.chunk(6, dim=-1)  # 6 x [M, 1, W]
+        if pending is None:
+            h = ops.adaln(x, sh1, sc1, 0.0, self.norm1.eps)  # [M, K, W]
+        else:
+            x, h = ops.adaln_residual(x, *pending, sh1, sc1, 0.0, self.norm1.eps)
+        qkv = F.linear(h, self.qkv.weight).view(M, K, 3, self.heads, W // self.heads)  # bias added by the kernel
+        a = F.linear(ops.decode_attention(qkv, self.qkv.bias, *prefix, *cache, pos), self.proj.weight)  # [M, K, W]
+        x, h = ops.adaln_residual(x, a, self.proj.bias, g1, sh2, sc2, 0.0, self.norm2.eps)
+        fc1, fc2 = self.mlp[0], self.mlp[2]
+        return x, (F.linear(F.gelu(F.linear(h, fc1.weight, fc1.bias)), fc2.weight), fc2.bias, g2)
 
 
 class FinalLayer(nn.Module):
@@ -212,6 +242,11 @@ class FinalLayer(nn.Module):
         """x [..., K, W], mod = ada(cond) [..., 1, 2W] (shift, scale) -> [..., K, D]."""
         shift, scale = mod.chunk(2, dim=-1)
         return self.out(torch.addcmul(shift, self.norm(x), 1 + scale))
+
+    def modulated_fused(self, x: Tensor, pending: tuple[Tensor, ...], mod: Tensor, ops) -> Tensor:
+        """``modulated`` after the last block's unapplied residual ``pending`` (``decode_fused``)."""
+        shift, scale = mod.chunk(2, dim=-1)
+        return self.out(ops.adaln_residual(x, *pending, shift, scale, 1.0, self.norm.eps)[1])
 
 
 class ControlPredictor(nn.Module):
@@ -381,15 +416,8 @@ class ControlPredictor(nn.Module):
         off = c.history - H
         prefix_ctrl, fut = prefix_ctrl.clamp(-1.0, 1.0), fut.clamp(-1.0, 1.0)  # as forward() and rollout()
         hist_norm = self.normalize(hist)  # [B, H, K, D]
-        dh = c.width // c.heads
-        empty = hist.new_zeros(B, c.heads, 0, dh)
-        caches = [(empty, empty) for _ in self.blocks]
-        if H > 1:
-            x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, (H-1)*K, W]
-            mask = self.frame_causal_mask(H - 1, hist.device)
-            for i, blk in enumerate(self.blocks):
-                x, k, v = blk(x, blk.modulation(cond), mask, return_kv=True)
-                caches[i] = (k, v)
+        empty = hist.new_zeros(B, c.heads, 0, c.width // c.heads)
+        caches = self._history_prefix(hist_norm, prefix_ctrl, off) or [(empty, empty) for _ in self.blocks]
         cond_f = self.control_condition(fut)  # [B, F, W]
         cur, preds = hist_norm[:, -1], []  # normalised state of frame H-1+j, [B, K, D]
         for j in range(fut.shape[1]):
@@ -434,32 +462,58 @@ class ControlPredictor(nn.Module):
         c = self.config
         nh, dh = c.heads, c.width // c.heads
         P = (H - 1) * K  # history prefix tokens, the same for every candidate
-        L = P + Fh * K  # frames 0..H+F-2
-        caches = [(hist_norm.new_empty(M * nh, dh, L), hist_norm.new_empty(M * nh, L, dh)) for _ in self.blocks]
-        if H > 1:  # the prefix is computed once per batch element, then broadcast to the candidates
-            x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
-            mask = self.frame_causal_mask(H - 1, hist_norm.device)
-            for blk, (k_t, v) in zip(self.blocks, caches):
-                x, k_p, v_p = blk(x, blk.modulation(cond), mask, return_kv=True)  # k_p, v_p [B, h, P, dh]
-                k_t.view(B, N, nh, dh, L)[..., :P] = k_p.transpose(-1, -2)[:, None]
-                v.view(B, N, nh, L, dh)[:, :, :, :P] = v_p[:, None]
         # The plan's controls are known up front: one GEMM gives every block's (and the head's)
         # modulation for all steps.
         block_mods, head_mod = self.modulations(self.control_condition(fut).view(M, Fh, -1))  # depth x [M, F, 6W], [M, F, 2W]
         cur = hist_norm[:, -1, None].expand(B, N, K, D).reshape(M, K, D)  # normalised state of frame H-1+j
+        ops = decode_kernels.fused_ops(cur, nh, K)  # None: plain PyTorch ops
+        prefix = self._history_prefix(hist_norm, prefix_ctrl, off)  # depth x (k_p, v_p [B, h, P, dh]) or None
+        if ops is None:  # caches of the history prefix (broadcast to every candidate) and the own frames
+            L = P + Fh * K
+            caches = [(hist_norm.new_empty(M * nh, dh, L), hist_norm.new_empty(M * nh, L, dh)) for _ in self.blocks]
+            for (k_t, v), (k_p, v_p) in zip(caches, prefix or ()):
+                k_t.view(B, N, nh, dh, L)[..., :P] = k_p.transpose(-1, -2)[:, None]
+                v.view(B, N, nh, L, dh)[:, :, :, :P] = v_p[:, None]
+        else:  # the kernel reads the prefix once per history: caches hold the own frames only
+            caches = [(hist_norm.new_empty(M * nh, dh, Fh * K), hist_norm.new_empty(M * nh, Fh * K, dh))
+                      for _ in self.blocks]
+            empty = hist_norm.new_empty(B, nh, 0, dh)
+            shared = [(k_p.transpose(-1, -2).reshape(B * nh, dh, P).contiguous(),  # [B*h, dh, P]
+                       v_p.reshape(B * nh, P, dh).contiguous())  # [B*h, P, dh]
+                      for k_p, v_p in (prefix or [(empty, empty)] * len(self.blocks))]
         preds = []
         for j in range(Fh):
             emb = self.type_emb + self.time_emb[off + H - 1 + j]  # [K, W]
             x = self.in_proj(cur) + emb  # [M, K, W]
-            for blk, mod, (k_t, v) in zip(self.blocks, block_mods, caches):
-                x = blk.decode(x, mod[:, j:j + 1], k_t, v, P + j * K, stable)
-            cur = cur + self.final.modulated(x, head_mod[:, j:j + 1])  # [M, K, D]
+            if ops is None:
+                for blk, mod, (k_t, v) in zip(self.blocks, block_mods, caches):
+                    x = blk.decode(x, mod[:, j:j + 1], k_t, v, P + j * K, stable)
+                cur = cur + self.final.modulated(x, head_mod[:, j:j + 1])  # [M, K, D]
+            else:
+                pending = None
+                for blk, mod, kv, kv_p in zip(self.blocks, block_mods, caches, shared):
+                    x, pending = blk.decode_fused(x, pending, mod[:, j:j + 1], kv_p, kv, j * K, ops)
+                cur = cur + self.final.modulated_fused(x, pending, head_mod[:, j:j + 1], ops)  # [M, K, D]
             preds.append(cur)
         out = torch.stack(preds, 1)  # [M, F, K, D]
-        if not stable and not bool(torch.isfinite(out).all()):
+        if ops is None and not stable and not bool(torch.isfinite(out).all()):
             log.debug("rollout scores left exp's range; rerunning with the max-subtracted softmax")
             return self._decode_window(hist_norm, prefix_ctrl, fut, off, stable=True)
         return self.denormalize(out).view(B, N, Fh, K, D)
+
+    def _history_prefix(self, hist_norm: Tensor, prefix_ctrl: Tensor, off: int) -> list[tuple[Tensor, Tensor]] | None:
+        """Keys and values of the history frames 0..H-2, once per history (not per candidate):
+        depth x (k_p, v_p [B, h, (H-1)*K, dh]); None for a one-state history."""
+        H = hist_norm.shape[1]
+        if H == 1:
+            return None
+        x, cond = self._embed(hist_norm[:, :H - 1], prefix_ctrl, off)  # [B, P, W]
+        mask = self.frame_causal_mask(H - 1, hist_norm.device)
+        kv = []
+        for blk in self.blocks:
+            x, k_p, v_p = blk(x, blk.modulation(cond), mask, return_kv=True)
+            kv.append((k_p, v_p))
+        return kv
 
 
 def predictor_loss(model: ControlPredictor, pred: Tensor, target: Tensor,

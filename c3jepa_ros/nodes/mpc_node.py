@@ -39,6 +39,7 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
     from std_srvs.srv import Trigger
 
     from c3jepa_ros.checkpoints import default_stem
+    from c3jepa_ros.model import decode_kernels
     from c3jepa_ros.model.predictor import load_predictor
     from c3jepa_ros.mpc.goal import load_goal_from_bag
     from c3jepa_ros.mpc.planner import Planner, PlannerConfig
@@ -83,6 +84,7 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
 
             torch.set_num_threads(int(threads))
             self.predictor = load_predictor(checkpoint or default_stem("predictor"))
+            decode_kernels.load()  # build or load the fused rollout kernels now, not in the first plan
             config = PlannerConfig(num_candidates=num_candidates, refine_iterations=refine_iters, blend_top_k=blend_k,
                                    setpoint={"lower": lower, "upper": upper,
                                              "rate_limit": [rate_thr] * 12 + [rate_grip] * 6})
@@ -114,7 +116,8 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
             self._worker = threading.Thread(target=self._work, name="mpc-worker", daemon=True)
             self._worker.start()
             self.get_logger().info(f"predictor {self.predictor.model_id} (encoder {self.predictor.encoder_model_id}), "
-                                   f"{num_candidates} candidates x {self.predictor.future} steps")
+                                   f"{num_candidates} candidates x {self.predictor.future} steps; "
+                                   f"rollouts: {decode_kernels.status()}")
 
         # -- callbacks ------------------------------------------------------------------
         def _on_command(self, kind: str, msg: Any) -> None:
@@ -223,6 +226,7 @@ def _make_node(overrides: dict[str, Any], parameters: dict[str, Any] | None = No
                 message += "; " + "; ".join(warnings.values())
             values = {"predictor_model_id": self.predictor.model_id,
                       "encoder_model_id": self.predictor.encoder_model_id, "skipped_plans": self._skipped,
+                      "rollout_kernels": decode_kernels.status(),
                       "published": self.published, **diag}
             array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
