@@ -81,9 +81,11 @@ def test_fused_rollout_keeps_large_attention_scores_finite():
         no_cache = m.rollout(hist, hist_ctrl, fut, use_cache=False)
     assert torch.isfinite(fused).all()
     assert torch.allclose(fused[:, :, 0], plain[:, :, 0], atol=1e-4)
-    # near one-hot attention amplifies fp32 rounding step by step; the fused path stays as close
-    # to the plain cached rollout as that is to its own no-cache reference
-    assert (fused - plain).abs().max() <= max((plain - no_cache).abs().max(), 1e-3)
+    # near one-hot attention amplifies fp32 rounding step by step (the plain cached rollout is
+    # itself 0.02 off its no-cache reference here): agreement to 1 % of the outputs' scale
+    scale = no_cache.abs().max()
+    assert (plain - no_cache).abs().max() < 0.01 * scale
+    assert (fused - no_cache).abs().max() < 0.01 * scale
 
 
 @needs_kernels
@@ -143,6 +145,21 @@ def test_adaln_kernels_equal_layer_norm_and_modulation():
     assert torch.allclose(x2, x_ref, atol=1e-5)
     assert torch.allclose(h2, torch.addcmul(shift, torch.nn.functional.layer_norm(x_ref, (128,), eps=1e-6), scale),
                           atol=1e-5)
+
+
+@needs_kernels
+def test_bias_gelu_equals_the_exact_gelu():
+    assert decode_kernels.load()
+    g = torch.Generator().manual_seed(4)
+    h, bias = torch.randn(7, 5, 160, generator=g) * 4, torch.randn(160, generator=g)
+    out = torch.ops.c3jepa.bias_gelu(h, bias)
+    exact = torch.nn.functional.gelu((h + bias).double()).float()
+    assert (out - exact).abs().max() < 2e-6  # torch's own float GELU is within 1.2e-6 of this
+    x = torch.linspace(-30, 30, 4800).reshape(-1, 16)  # far tails: 0 and x, no NaN or inf
+    y = torch.ops.c3jepa.bias_gelu(x, torch.zeros(16))
+    assert torch.isfinite(y).all() and y[0].abs().max() < 1e-30 and torch.equal(y[-1], x[-1])
+    with pytest.raises(RuntimeError, match="bias_gelu: bias"):
+        torch.ops.c3jepa.bias_gelu(h, torch.zeros(5))
 
 
 def test_environment_switch_turns_the_kernels_off():

@@ -8,7 +8,8 @@
   prefix's keys and values are read once per history instead of once per candidate;
 - ``adaln(x, shift, scale, offset, eps)``: layer norm and AdaLN modulation in one pass;
 - ``adaln_residual(x, a, a_bias, gate, shift, scale, offset, eps)``: the gated residual
-  x + gate * (a + a_bias), then that norm, in one pass (returns both).
+  x + gate * (a + a_bias), then that norm, in one pass (returns both);
+- ``bias_gelu(h, bias)``: the exact (erf) GELU of h + bias, in one pass.
 
 ``AdaLNBlock.decode_fused`` uses them (docs/PREDICTOR.md, "Fused decode kernels"). It is built
 with torch's C++ extension loader (g++ and ninja; about 25 s once, then cached in
@@ -109,7 +110,7 @@ def disabled() -> Iterator[None]:
 
 
 def fused_ops(x: Tensor, heads: int, tokens: int):
-    """``torch.ops.c3jepa`` (decode_attention, adaln, adaln_residual) when the fused kernels
+    """``torch.ops.c3jepa`` (decode_attention, adaln, adaln_residual, bias_gelu) when the fused kernels
     apply to a rollout on tensors like ``x`` [M, K, W], else None (plain PyTorch ops)."""
     if getattr(_local, "disabled", 0) or x.device.type != "cpu" or x.dtype != torch.float32:
         return None

@@ -217,7 +217,8 @@ class AdaLNBlock(nn.Module):
         a = F.linear(ops.decode_attention(qkv, self.qkv.bias, *prefix, *cache, pos), self.proj.weight)  # [M, K, W]
         x, h = ops.adaln_residual(x, a, self.proj.bias, g1, sh2, sc2, 0.0, self.norm2.eps)
         fc1, fc2 = self.mlp[0], self.mlp[2]
-        return x, (F.linear(F.gelu(F.linear(h, fc1.weight, fc1.bias)), fc2.weight), fc2.bias, g2)
+        h = ops.bias_gelu(F.linear(h, fc1.weight), fc1.bias)  # [M, K, hidden]
+        return x, (F.linear(h, fc2.weight), fc2.bias, g2)
 
 
 class FinalLayer(nn.Module):

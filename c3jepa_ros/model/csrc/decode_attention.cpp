@@ -263,6 +263,42 @@ std::tuple<at::Tensor, at::Tensor> adaln_residual(const at::Tensor& x, const at:
   return {x_out, h};
 }
 
+// out = gelu(h + bias), the exact (erf) GELU: gelu(x) = x - x/2 erfc(x/sqrt2) for x >= 0 and
+// x/2 erfc(-x/sqrt2) below, with erfc(z) = t exp(-z^2 + p(t)), t = 1/(1 + z/2) (Numerical
+// Recipes' Chebyshev fit, relative error below 1.2e-7). h [..., n] contiguous, bias [n].
+inline __m512 gelu16(__m512 x) {
+  const __m512 z = _mm512_mul_ps(_mm512_abs_ps(x), _mm512_set1_ps(0.70710678118654752f));
+  const __m512 t = _mm512_div_ps(_mm512_set1_ps(1.f), _mm512_fmadd_ps(z, _mm512_set1_ps(0.5f), _mm512_set1_ps(1.f)));
+  static const float c[10] = {-1.26551223f, 1.00002368f, 0.37409196f, 0.09678418f, -0.18628806f,
+                              0.27886807f,  -1.13520398f, 1.48851587f, -0.82215223f, 0.17087277f};
+  __m512 p = _mm512_set1_ps(c[9]);
+  for (int i = 8; i >= 0; --i) p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(c[i]));
+  const __m512 e = exp_nonpositive(_mm512_min_ps(_mm512_fnmadd_ps(z, z, p), _mm512_setzero_ps()));
+  const __m512 half_x_erfc = _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(0.5f), x), _mm512_mul_ps(t, e));
+  const __mmask16 neg = _mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_LT_OQ);
+  return _mm512_mask_blend_ps(neg, _mm512_sub_ps(x, half_x_erfc), half_x_erfc);
+}
+
+at::Tensor bias_gelu(const at::Tensor& h, const at::Tensor& bias) {
+  TORCH_CHECK(h.is_contiguous() && h.scalar_type() == at::kFloat && h.device().is_cpu() && h.dim() >= 1,
+              "bias_gelu: h must be a contiguous float32 CPU tensor, got ", h.sizes());
+  const int64_t n = h.size(-1);
+  TORCH_CHECK(bias.dim() == 1 && bias.numel() == n && bias.is_contiguous() && bias.scalar_type() == at::kFloat,
+              "bias_gelu: bias must be a contiguous float32 [", n, "], got ", bias.sizes());
+  at::Tensor out = at::empty_like(h);
+  const float *in = h.data_ptr<float>(), *b = bias.data_ptr<float>();
+  float* o = out.data_ptr<float>();
+  at::parallel_for(0, h.numel() / n, 32, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r)
+      for (int64_t c0 = 0; c0 < n; c0 += 16) {
+        const __mmask16 mask = tail_mask(n - c0);
+        const __m512 x = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, in + r * n + c0), _mm512_maskz_loadu_ps(mask, b + c0));
+        _mm512_mask_storeu_ps(o + r * n + c0, mask, gelu16(x));
+      }
+  });
+  return out;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(c3jepa, m) {
@@ -271,10 +307,12 @@ TORCH_LIBRARY(c3jepa, m) {
   m.def("adaln(Tensor x, Tensor shift, Tensor scale, float scale_offset, float eps) -> Tensor");
   m.def("adaln_residual(Tensor x, Tensor a, Tensor a_bias, Tensor gate, Tensor shift, Tensor scale, float scale_offset, "
         "float eps) -> (Tensor, Tensor)");
+  m.def("bias_gelu(Tensor h, Tensor bias) -> Tensor");
 }
 
 TORCH_LIBRARY_IMPL(c3jepa, CPU, m) {
   m.impl("decode_attention", &decode_attention);
   m.impl("adaln", &adaln);
   m.impl("adaln_residual", &adaln_residual);
+  m.impl("bias_gelu", &bias_gelu);
 }
