@@ -1,27 +1,28 @@
-"""The fused AVX-512 attention kernel of the predictor's KV-cached decode, and when it is used.
+"""The predictor's fused AVX-512 decode kernels, and when rollouts use them.
 
-``csrc/decode_attention.cpp`` registers three ops in ``torch.ops.c3jepa``:
+``csrc/decode_attention.cpp`` registers four ops in ``torch.ops.c3jepa``:
 
-- ``decode_attention(qkv, qkv_bias, prefix_k_t, prefix_v, k_t, v, pos)``: what ``AdaLNBlock.decode``'s ten small
-  attention ops do (bias, cache writes, scores, max-subtracted softmax, weighted values,
-  head merge), which at MPC batch sizes cost more than the block's dense layers; the history
-  prefix's keys and values are read once per history instead of once per candidate;
+- ``decode_attention(qkv, qkv_bias, prefix_k_t, prefix_v, k_t, v, pos)``: what the ten small
+  attention ops of ``AdaLNBlock.decode`` do (bias, cache writes, scores, max-subtracted
+  softmax, weighted values, head merge), which at MPC batch sizes cost more than the block's
+  dense layers; the history prefix is stored and read once per history, not per candidate;
 - ``adaln(x, shift, scale, offset, eps)``: layer norm and AdaLN modulation in one pass;
 - ``adaln_residual(x, a, a_bias, gate, shift, scale, offset, eps)``: the gated residual
   x + gate * (a + a_bias), then that norm, in one pass (returns both);
 - ``bias_gelu(h, bias)``: the exact (erf) GELU of h + bias, in one pass.
 
-``AdaLNBlock.decode_fused`` uses them (docs/PREDICTOR.md, "Fused decode kernels"). It is built
-with torch's C++ extension loader (g++ and ninja; about 25 s once, then cached in
-``$TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``); ``tools/setup.sh`` builds it,
-so a node never compiles while it runs.
+``AdaLNBlock.decode_fused`` chains them (docs/PREDICTOR.md, "Fused decode kernels"). They are
+built by torch's C++ extension loader (g++ and ninja; about 11 s once, then cached in
+``$TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``); ``tools/setup.sh`` builds
+them and ``mpc_node`` loads them before it spins, so no plan waits on a compile.
 
-It is used only where it applies: an fp32 CPU rollout with head dim 16 and at most 8 tokens
-per frame, on a CPU that torch runs with AVX-512, unless ``C3JEPA_FUSED_DECODE=0``. Anywhere
-else, or if the build fails (the reason is logged once and kept in ``status()``), the
-rollout takes the plain PyTorch path, whose results agree within 1e-4 (fp32 sums in another order)
-(``test/test_decode_kernels.py``). A FLOP formula registered for the op counts the same
-FLOPs as the two batched products it replaces, so ``bench predictor``'s rates compare.
+They are used only where they apply: an fp32 CPU rollout with head dim 16 and at most 8
+tokens per frame, on a CPU that torch runs at AVX-512, unless ``C3JEPA_FUSED_DECODE=0``.
+Anywhere else, or if the build fails (the reason is logged once and kept in ``status()``),
+the rollout takes the plain PyTorch ops; the two agree within 1e-4, fp32 sums taken in
+another order (``test/test_decode_kernels.py``). A FLOP formula registered for
+``decode_attention`` counts what the two batched products it replaces counted, so
+``bench predictor``'s fraction of the matmul rate means the same on both paths.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def _cpu_has_avx512() -> bool:
 
 
 def load(verbose: bool = False) -> bool:
-    """Build (first time) and load the kernel; True when ``torch.ops.c3jepa.decode_attention`` works."""
+    """Build (first time) and load the kernels; True when ``torch.ops.c3jepa`` has them."""
     with _lock:
         if _state["loaded"] is not None:
             return _state["loaded"]

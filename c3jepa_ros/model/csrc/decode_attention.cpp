@@ -1,13 +1,16 @@
-// Fused attention for the predictor's KV-cached decode step on AVX-512 CPUs.
+// Fused CPU kernels for the predictor's KV-cached decode step (AVX-512), registered as
+// torch.ops.c3jepa.{decode_attention, adaln, adaln_residual, bias_gelu}.
 //
-// One call replaces, per decode block and step, the ten small ops of
-// AdaLNBlock.decode's attention (two cache writes, the query copy and scale, two batched
-// products over 5-row matrices, exp, sum, divide and the head merge), which together cost
-// more than the block's dense layers. Per (candidate, head) pair, with head dim 16 = one
-// 512-bit register: write the frame's keys (transposed) and values into the caches, score
-// the frame's K queries against keys 0..pos+K (frame-causal), max-subtracted softmax, and
-// write the weighted values straight into the [M, K, H*16] layout the output projection
-// reads. Numbers and the paired timings: docs/PREDICTOR.md, "Fused decode attention".
+// At MPC batch sizes a decode block step spent more time in small ops than in its dense
+// layers. decode_attention replaces the ten ops of AdaLNBlock.decode's attention (cache
+// writes, query copy and scale, two batched products over 5-row matrices, exp, sum, divide,
+// head merge) and the qkv bias: per (candidate, head) pair, with head dim 16 = one 512-bit
+// register, it writes the frame's keys (transposed) and values, scores the frame's K
+// queries against the history prefix (stored once per history) and the candidate's frames
+// 0..pos+K (frame-causal), takes the max-subtracted softmax and writes the weighted values
+// straight into the [M, K, H*16] layout the output projection reads. adaln and
+// adaln_residual fuse the gated residual, layer norm and AdaLN modulation; bias_gelu the
+// MLP's bias and exact GELU. Numbers and checks: docs/PREDICTOR.md, "Fused decode kernels".
 #include <ATen/ATen.h>
 #include <torch/library.h>
 #include <ATen/Parallel.h>
@@ -292,7 +295,8 @@ at::Tensor bias_gelu(const at::Tensor& h, const at::Tensor& bias) {
     for (int64_t r = r0; r < r1; ++r)
       for (int64_t c0 = 0; c0 < n; c0 += 16) {
         const __mmask16 mask = tail_mask(n - c0);
-        const __m512 x = _mm512_add_ps(_mm512_maskz_loadu_ps(mask, in + r * n + c0), _mm512_maskz_loadu_ps(mask, b + c0));
+        const __m512 x =
+            _mm512_add_ps(_mm512_maskz_loadu_ps(mask, in + r * n + c0), _mm512_maskz_loadu_ps(mask, b + c0));
         _mm512_mask_storeu_ps(o + r * n + c0, mask, gelu16(x));
       }
   });
@@ -305,8 +309,8 @@ TORCH_LIBRARY(c3jepa, m) {
   m.def("decode_attention(Tensor qkv, Tensor qkv_bias, Tensor prefix_k_t, Tensor prefix_v, Tensor(a!) k_t, "
         "Tensor(b!) v, int pos) -> Tensor");
   m.def("adaln(Tensor x, Tensor shift, Tensor scale, float scale_offset, float eps) -> Tensor");
-  m.def("adaln_residual(Tensor x, Tensor a, Tensor a_bias, Tensor gate, Tensor shift, Tensor scale, float scale_offset, "
-        "float eps) -> (Tensor, Tensor)");
+  m.def("adaln_residual(Tensor x, Tensor a, Tensor a_bias, Tensor gate, Tensor shift, Tensor scale, "
+        "float scale_offset, float eps) -> (Tensor, Tensor)");
   m.def("bias_gelu(Tensor h, Tensor bias) -> Tensor");
 }
 
