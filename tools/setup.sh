@@ -52,7 +52,8 @@ fi
 #    no node compiles while it runs. Where they cannot be built, rollouts use the plain ops.
 ext_so=${TORCH_EXTENSIONS_DIR:-$HOME/.cache/torch_extensions}/py311_cpu/c3jepa_decode_attention/c3jepa_decode_attention.so
 kern_hash=$(cat c3jepa_ros/model/csrc/*.cpp requirements.txt | sha256sum | cut -c1-16)
-if [[ ! -f $ext_so || $(cat "$venv/.c3jepa_kernels" 2>/dev/null) != "$kern_hash" ]]; then
+if [[ $(cat "$venv/.c3jepa_kernels" 2>/dev/null) != "$kern_hash" ]] ||
+   { [[ ! -f $ext_so ]] && grep -qw avx512f /proc/cpuinfo; }; then
   log "building the fused decode kernels (about 15 s)"
   "$venv/bin/python" -m c3jepa_ros.model.decode_kernels >&2
   echo "$kern_hash" > "$venv/.c3jepa_kernels"

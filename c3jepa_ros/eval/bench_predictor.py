@@ -121,6 +121,8 @@ def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16
 
     ts = timed(forward, reps, device)
     res["forward_batch1_ms"] = {"median": 1e3 * float(np.median(ts)), "p95": 1e3 * float(np.percentile(ts, 95))}
+    n64 = min(candidates, key=lambda n: abs(n - 64))  # the size
+
     def rollout_row(n: int) -> dict:
         fut = (torch.rand(1, n, F, 18, generator=g) * 2 - 1).to(device)
         call = lambda: model.rollout(states[:, :H], ctrl[:, :H], fut)  # noqa: E731
@@ -136,10 +138,9 @@ def run(model: ControlPredictor, device: torch.device, reps: int, candidates=(16
     if device.type == "cpu" and decode_kernels.fused_ops(states[0, 0], c.heads, c.n_tokens) is not None:
         # the same 64-candidate rollout on the plain PyTorch ops, in the same run, for the gain
         with decode_kernels.disabled():
-            res["rollout_plain_ops"] = rollout_row(min(candidates, key=lambda n: abs(n - 64)))
+            res["rollout_plain_ops"] = rollout_row(n64)
     res["model_mb"] = model_mb(model)
     if device.type == "cpu":
-        n64 = min(candidates, key=lambda n: abs(n - 64))
         fut = (torch.rand(1, n64, F, 18, generator=g) * 2 - 1).to(device)
         rise = {"forward": rss_rise_mb(forward),
                 f"rollout_{n64}": rss_rise_mb(lambda: model.rollout(states[:, :H], ctrl[:, :H], fut))}
