@@ -25,8 +25,8 @@ import torch
 
 from c3jepa_ros.checkpoints import default_stem
 from c3jepa_ros.data.token_windows import load_token_recordings
-from c3jepa_ros.eval.predictor import collect_windows, rollout
-from c3jepa_ros.eval.readout import RidgeReadout, ridge_solve
+from c3jepa_ros.eval.predictor import collect_windows, fit_position_readout, rollout
+from c3jepa_ros.eval.readout import ridge_solve
 from c3jepa_ros.model.predictor import load_predictor
 
 ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
@@ -75,12 +75,8 @@ def main() -> int:
         return {name: float(np.linalg.norm(motion(z) - true_motion, axis=-1)[ok].mean() / persistence)
                 for name, z in (("model", pred), ("perfect_predictor", true))}
 
-    rng = np.random.default_rng(0)  # eval predictor's position readout, fitted the same way
-    tr_tok = np.concatenate([r.tokens for r in train])
-    tr_rel = np.concatenate([r.rel_pos for r in train])
-    tr_g = np.concatenate([[r.id] * r.num_states for r in train])
-    sel = rng.choice(len(tr_tok), size=min(len(tr_tok), 20000), replace=False)
-    position = RidgeReadout().fit(tr_tok[sel], tr_rel[sel], tr_g[sel])
+    # eval predictor's position readout, fitted the same way on its own draw of train states
+    position = fit_position_readout(train, np.random.default_rng(0))
     (mx, sx, my, coef), alpha, cv = fit_motion_readout(collect_windows(train, H + F, H, 4), H)
     res = {"windows": int(ok.sum()), "recordings": len(test), "persistence_cm": 100 * float(persistence),
            "position_fitted": ratios(lambda z: position.predict(z) - position.predict(anchor)),

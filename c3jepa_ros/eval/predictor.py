@@ -132,6 +132,16 @@ def _direction_cos(pred: np.ndarray, true: np.ndarray, anchor: np.ndarray) -> np
     return (dp * dt).sum(-1) / (np.linalg.norm(dp, axis=-1) * np.linalg.norm(dt, axis=-1) + 1e-9)
 
 
+def fit_position_readout(train: list[TokenRecording], rng: np.random.Generator,
+                         max_states: int = 20000) -> RidgeReadout:
+    """The frozen readout tokens -> relative position, on up to ``max_states`` train states."""
+    tokens = np.concatenate([r.tokens for r in train])
+    rel = np.concatenate([r.rel_pos for r in train])
+    groups = np.concatenate([[r.id] * r.num_states for r in train])
+    sel = rng.choice(len(tokens), size=min(len(tokens), max_states), replace=False)
+    return RidgeReadout().fit(tokens[sel], rel[sel], groups[sel])
+
+
 def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[TokenRecording], stride: int = 4,
              n_boot: int = 1000, seed: int = 0, state_dt: float = 0.25) -> dict:
     H, F = model.config.history, model.config.future
@@ -181,11 +191,7 @@ def evaluate(model: ControlPredictor, test: list[TokenRecording], train: list[To
     }
 
     if win["rel"] is not None:  # level 4: frozen readout, relative motion in cm
-        tr_tok = np.concatenate([r.tokens for r in train])
-        tr_rel = np.concatenate([r.rel_pos for r in train])
-        tr_g = np.concatenate([[r.id] * r.num_states for r in train])
-        sel = rng.choice(len(tr_tok), size=min(len(tr_tok), 20000), replace=False)
-        ro = RidgeReadout().fit(tr_tok[sel], tr_rel[sel], tr_g[sel])
+        ro = fit_position_readout(train, rng)
         r0 = ro.predict(anchor)  # [W, 3]
         true_motion = win["rel"][:, H:] - win["rel"][:, H - 1:H]  # [W, F, 3]
         # "encoded_future": the readout of the true future tokens, i.e. a perfect predictor. It
