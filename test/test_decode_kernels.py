@@ -1,5 +1,6 @@
-"""Fused AVX-512 decode kernels: built on this CPU, same rollouts and FLOP counts as the plain
-PyTorch ops, clear errors for bad inputs, and the switch that turns them off."""
+"""Fused decode kernels (AVX-512 or AVX2 build): built on this CPU, same rollouts and FLOP counts
+as the plain PyTorch ops, clear errors for bad inputs, the AVX2 build on an AVX-512 CPU too, and
+the switch that turns them off."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ from c3jepa_ros.model import decode_kernels
 from c3jepa_ros.model.predictor import ControlPredictor, PredictorConfig
 
 torch.set_num_threads(1)
-AVX512 = torch.backends.cpu.get_cpu_capability().startswith("AVX512")
-needs_kernels = pytest.mark.skipif(not AVX512, reason="the fused kernels need an AVX-512 CPU")
+CAPABILITY = torch.backends.cpu.get_cpu_capability()
+VECTOR_CPU = CAPABILITY.startswith("AVX512") or CAPABILITY == "AVX2"
+needs_kernels = pytest.mark.skipif(not VECTOR_CPU, reason=f"the fused kernels need AVX-512 or AVX2, not {CAPABILITY}")
 
 
 def _perturbed(seed: int = 0, scale: float = 0.1) -> ControlPredictor:
@@ -37,10 +39,11 @@ def _inputs(B: int, H: int, N: int, F: int, seed: int = 1):
 
 
 @needs_kernels
-def test_kernels_build_and_load_on_avx512_cpus():
+def test_kernels_build_and_load_on_vector_cpus():
     # A broken build would otherwise pass unseen: rollouts fall back to the plain ops.
     assert decode_kernels.load(), decode_kernels.status()
-    assert decode_kernels.status() == decode_kernels.FUSED
+    isa = "AVX-512" if CAPABILITY.startswith("AVX512") else "AVX2"
+    assert decode_kernels.status() == f"fused {isa} decode kernels"
     x = torch.zeros(4, 5, 128)
     assert decode_kernels.fused_ops(x, heads=8, tokens=5) is not None
     assert decode_kernels.fused_ops(x, heads=4, tokens=5) is None  # head dim 32: plain ops
@@ -160,6 +163,35 @@ def test_bias_gelu_equals_the_exact_gelu():
     assert torch.isfinite(y).all() and y[0].abs().max() < 1e-30 and torch.equal(y[-1], x[-1])
     with pytest.raises(RuntimeError, match="bias_gelu: bias"):
         torch.ops.c3jepa.bias_gelu(h, torch.zeros(5))
+
+
+@pytest.mark.skipif(not CAPABILITY.startswith("AVX512"), reason="the AVX2 build is the default on this CPU")
+def test_avx2_build_matches_the_plain_ops_too():
+    # CPUs without AVX-512 get the AVX2 build of the same source (two 256-bit halves per head);
+    # an AVX-512 machine builds and checks it in a child process (the ops' names are shared).
+    code = """
+import torch
+from c3jepa_ros.model import decode_kernels
+from test_decode_kernels import _inputs, _perturbed
+torch.set_num_threads(1)
+m = _perturbed()
+hist, hist_ctrl, fut = _inputs(2, 4, 7, 12)
+with torch.inference_mode():
+    fused = m.rollout(hist, hist_ctrl, fut)
+    with decode_kernels.disabled():
+        plain = m.rollout(hist, hist_ctrl, fut)
+h = torch.randn(3, 5, 160) * 4
+gelu = (torch.ops.c3jepa.bias_gelu(h, torch.zeros(160)) - torch.nn.functional.gelu(h.double()).float()).abs().max()
+print(decode_kernels.status(), '|', float((fused - plain).abs().max()), float(gelu))
+"""
+    env = dict(os.environ, C3JEPA_FUSED_DECODE="avx2", PYTHONPATH=os.pathsep.join(
+        [os.path.dirname(__file__), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    status, numbers = out.stdout.strip().splitlines()[-1].split(" | ")
+    rollout_diff, gelu_diff = map(float, numbers.split())
+    assert status == "fused AVX2 decode kernels"
+    assert rollout_diff < 1e-4 and gelu_diff < 2e-6
 
 
 def test_environment_switch_turns_the_kernels_off():

@@ -47,13 +47,14 @@ if [[ $(cat "$venv/.c3jepa_package" 2>/dev/null) != "$pkg_hash" ]]; then
   echo "$pkg_hash" > "$venv/.c3jepa_package"
 fi
 
-# 5. The predictor's fused AVX-512 decode kernels (c3jepa_ros/model/csrc), built once by torch's
-#    C++ extension loader into $TORCH_EXTENSIONS_DIR (default ~/.cache/torch_extensions) so that
-#    no node compiles while it runs. Where they cannot be built, rollouts use the plain ops.
-ext_so=${TORCH_EXTENSIONS_DIR:-$HOME/.cache/torch_extensions}/py311_cpu/c3jepa_decode_attention/c3jepa_decode_attention.so
+# 5. The predictor's fused decode kernels (c3jepa_ros/model/csrc; the AVX-512 or the AVX2 build),
+#    built once by torch's C++ extension loader into $TORCH_EXTENSIONS_DIR (default
+#    ~/.cache/torch_extensions) so that no node compiles while it runs. Where they cannot be
+#    built, rollouts use the plain ops.
+ext_dir=${TORCH_EXTENSIONS_DIR:-$HOME/.cache/torch_extensions}/py311_cpu
 kern_hash=$(cat c3jepa_ros/model/csrc/*.cpp requirements.txt | sha256sum | cut -c1-16)
 if [[ $(cat "$venv/.c3jepa_kernels" 2>/dev/null) != "$kern_hash" ]] ||
-   { [[ ! -f $ext_so ]] && grep -qw avx512f /proc/cpuinfo; }; then
+   { ! compgen -G "$ext_dir/c3jepa_decode_*/c3jepa_decode_*.so" >/dev/null && grep -qw avx2 /proc/cpuinfo; }; then
   log "building the fused decode kernels (about 15 s)"
   "$venv/bin/python" -m c3jepa_ros.model.decode_kernels >&2
   echo "$kern_hash" > "$venv/.c3jepa_kernels"

@@ -8,7 +8,7 @@ matmul rate measured in the same run; peak memory of the predictor: its weights 
 largest rise of the process's resident set over a forward and the 64-candidate rollout (the
 issue's size; the KV cache grows with the candidates), read from the kernel's VmHWM after
 resetting it through /proc/self/clear_refs, on Linux CPU; ``torch.cuda.max_memory_allocated``
-over the whole run on GPU. On an AVX-512 CPU the rollouts run on the fused decode kernels
+over the whole run on GPU. On an AVX-512 or AVX2 CPU the rollouts run on the fused decode kernels
 (``model/decode_kernels.py``); ``decode_kernels`` says which path ran, and
 ``rollout_plain_ops`` repeats the 64-candidate rollout on the plain PyTorch ops in the same
 run. Timed calls run with nothing traced: Python

@@ -1,4 +1,4 @@
-"""The predictor's fused AVX-512 decode kernels, and when rollouts use them.
+"""The predictor's fused CPU decode kernels (AVX-512 or AVX2), and when rollouts use them.
 
 ``csrc/decode_attention.cpp`` registers four ops in ``torch.ops.c3jepa``:
 
@@ -11,13 +11,15 @@
   x + gate * (a + a_bias), then that norm, in one pass (returns both);
 - ``bias_gelu(h, bias)``: the exact (erf) GELU of h + bias, in one pass.
 
-``AdaLNBlock.decode_fused`` chains them (docs/PREDICTOR.md, "Fused decode kernels"). They are
+``AdaLNBlock.decode_fused`` chains them (docs/PREDICTOR.md, "Fused decode kernels"). The
+source is written once against a 16-lane vector layer and built for the CPU at hand: one
+512-bit register per head with AVX-512, two 256-bit ones with AVX2. They are
 built by torch's C++ extension loader (g++ and ninja; about 11 s once, then cached in
 ``$TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``); ``tools/setup.sh`` builds
 them and ``mpc_node`` loads them before it spins, so no plan waits on a compile.
 
 They are used only where they apply: an fp32 CPU rollout with head dim 16 and at most 8
-tokens per frame, on a CPU that torch runs at AVX-512, unless ``C3JEPA_FUSED_DECODE=0``.
+tokens per frame, on a CPU that torch runs at AVX-512 or AVX2, unless ``C3JEPA_FUSED_DECODE=0``.
 Anywhere else, or if the build fails (the reason is logged once and kept in ``status()``),
 the rollout takes the plain PyTorch ops; the two agree within 1e-4, fp32 sums taken in
 another order (``test/test_decode_kernels.py``). A FLOP formula registered for
@@ -43,14 +45,22 @@ log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("csrc") / "decode_attention.cpp"
 HEAD_DIM = 16
 MAX_TOKENS = 8
-FUSED = "fused AVX-512 decode kernels"
+ISA_FLAGS = {"avx512": ["-mavx512f", "-mfma"], "avx2": ["-mavx2", "-mfma"]}  # one source, two builds
+ISA_NAMES = {"avx512": "AVX-512", "avx2": "AVX2"}
 _lock = threading.Lock()
 _state: dict = {"loaded": None, "reason": "not loaded yet"}  # loaded: None = not tried, True/False
 _local = threading.local()  # disabled(): per thread, so a benchmark's plain run leaves a node's planner alone
 
 
-def _cpu_has_avx512() -> bool:
-    return torch.backends.cpu.get_cpu_capability().startswith("AVX512")
+def target_isa() -> str | None:
+    """The build this CPU gets: "avx512", "avx2", or None (plain ops). ``C3JEPA_FUSED_DECODE=avx2``
+    asks for the AVX2 build on an AVX-512 CPU too (tests), ``=0`` for none."""
+    choice = os.environ.get("C3JEPA_FUSED_DECODE", "1").lower()
+    capability = torch.backends.cpu.get_cpu_capability()
+    isa = "avx512" if capability.startswith("AVX512") else "avx2" if capability == "AVX2" else None
+    if choice == "avx2" and isa is not None:
+        return "avx2"
+    return isa if choice != "0" else None
 
 
 def load(verbose: bool = False) -> bool:
@@ -60,18 +70,19 @@ def load(verbose: bool = False) -> bool:
             return _state["loaded"]
         if os.environ.get("C3JEPA_FUSED_DECODE", "1") == "0":
             return _finish(False, "disabled by C3JEPA_FUSED_DECODE=0", quiet=True)
-        if not _cpu_has_avx512():
-            return _finish(False, f"this CPU runs torch at {torch.backends.cpu.get_cpu_capability()}, not AVX-512",
-                           quiet=True)
+        isa = target_isa()
+        if isa is None:
+            return _finish(False, f"this CPU runs torch at {torch.backends.cpu.get_cpu_capability()}, "
+                                  "not AVX-512 or AVX2", quiet=True)
         try:
             from torch.utils.cpp_extension import load as load_extension
 
-            load_extension(name="c3jepa_decode_attention", sources=[str(SOURCE)], is_python_module=False,
-                           extra_cflags=["-O3", "-mavx512f", "-mfma", "-fopenmp"], verbose=verbose)
+            load_extension(name=f"c3jepa_decode_{isa}", sources=[str(SOURCE)], is_python_module=False,
+                           extra_cflags=["-O3", *ISA_FLAGS[isa], "-fopenmp"], verbose=verbose)
             _register_flops()
         except Exception as exc:  # a missing compiler or ninja: fall back, say why once
             return _finish(False, f"build failed: {type(exc).__name__}: {str(exc).strip()[:300]}")
-        return _finish(True, FUSED)
+        return _finish(True, f"fused {ISA_NAMES[isa]} decode kernels")
 
 
 def _finish(ok: bool, reason: str, quiet: bool = False) -> bool:
@@ -96,7 +107,7 @@ def status() -> str:
     """What the rollouts use, for benchmarks and diagnostics."""
     if getattr(_local, "disabled", 0):
         return "plain PyTorch ops (fused kernels disabled in this block)"
-    return _state["reason"] if not _state["loaded"] else FUSED
+    return _state["reason"]
 
 
 @contextlib.contextmanager

@@ -21,9 +21,10 @@ of frame t see frames <= t, all tokens of their own frame included); an MLP embe
 (zero-initialised as in DiT, so every block starts as the identity). The head predicts the
 change of each token in a normalised token space, so the untrained model is persistence.
 Rollouts are autoregressive on the model's own predictions with a key/value cache: each
-step computes only the new frame's 5 tokens. On an AVX-512 CPU the cached decode runs on
-fused kernels (``model/decode_kernels.py``; same results within fp32 rounding). Rollouts longer than the trained window are
-re-anchored on the last H states (documented in docs/PREDICTOR.md).
+step computes only the new frame's 5 tokens. On an AVX-512 or AVX2 CPU the cached decode
+runs on fused kernels (``model/decode_kernels.py``; the same results within fp32 rounding).
+Rollouts longer than the trained window are re-anchored on the last H states (documented in
+docs/PREDICTOR.md).
 """
 
 from __future__ import annotations

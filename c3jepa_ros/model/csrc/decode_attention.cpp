@@ -1,11 +1,11 @@
-// Fused CPU kernels for the predictor's KV-cached decode step (AVX-512), registered as
+// Fused CPU kernels for the predictor's KV-cached decode step (AVX-512 or AVX2), registered as
 // torch.ops.c3jepa.{decode_attention, adaln, adaln_residual, bias_gelu}.
 //
 // At MPC batch sizes a decode block step spent more time in small ops than in its dense
 // layers. decode_attention replaces the ten ops of AdaLNBlock.decode's attention (cache
 // writes, query copy and scale, two batched products over 5-row matrices, exp, sum, divide,
-// head merge) and the qkv bias: per (candidate, head) pair, with head dim 16 = one 512-bit
-// register, it writes the frame's keys (transposed) and values, scores the frame's K
+// head merge) and the qkv bias: per (candidate, head) pair, with head dim 16 = one vector of
+// the layer below, it writes the frame's keys (transposed) and values, scores the frame's K
 // queries against the history prefix (stored once per history) and the candidate's frames
 // 0..pos+K (frame-causal), takes the max-subtracted softmax and writes the weighted values
 // straight into the [M, K, H*16] layout the output projection reads. adaln and
@@ -24,54 +24,155 @@ namespace {
 
 constexpr int64_t kHeadDim = 16;
 
-// exp(x) for x <= 0 on 16 lanes: x = n ln2 + r with |r| <= ln2 / 2, exp(r) by its degree-6
-// Taylor polynomial (relative error below 2e-7), times 2^n by scalef.
-inline __m512 exp_nonpositive(__m512 x) {
-  x = _mm512_max_ps(x, _mm512_set1_ps(-87.0f));
-  const __m512 n = _mm512_roundscale_ps(_mm512_mul_ps(x, _mm512_set1_ps(1.44269504088896341f)),
-                                        _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-  __m512 r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693145751953125f), x);  // ln2 in two parts
-  r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428606765330187e-06f), r);
-  __m512 p = _mm512_set1_ps(1.f / 720.f);
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 120.f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 24.f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f / 6.f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(0.5f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f));
-  p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(1.f));
-  return _mm512_scalef_ps(p, n);
+// 16 fp32 lanes (one head's dim) on the ISA this file is compiled for: one 512-bit register
+// with AVX-512, two 256-bit ones with AVX2. The kernels below are written once against it.
+#if defined(__AVX512F__)
+struct V {
+  __m512 v;
+};
+using Mask = __mmask16;
+inline Mask tail_mask(int64_t left) {
+  return left >= 16 ? static_cast<Mask>(0xFFFF) : static_cast<Mask>((1u << left) - 1u);
 }
+inline V vload(const float* p) { return {_mm512_loadu_ps(p)}; }
+inline V vload_masked(Mask m, const float* p) { return {_mm512_maskz_loadu_ps(m, p)}; }
+inline void vstore(float* p, V a) { _mm512_storeu_ps(p, a.v); }
+inline void vstore_masked(float* p, Mask m, V a) { _mm512_mask_storeu_ps(p, m, a.v); }
+inline V vset1(float x) { return {_mm512_set1_ps(x)}; }
+inline V vzero() { return {_mm512_setzero_ps()}; }
+inline V vadd(V a, V b) { return {_mm512_add_ps(a.v, b.v)}; }
+inline V vsub(V a, V b) { return {_mm512_sub_ps(a.v, b.v)}; }
+inline V vmul(V a, V b) { return {_mm512_mul_ps(a.v, b.v)}; }
+inline V vdiv(V a, V b) { return {_mm512_div_ps(a.v, b.v)}; }
+inline V vmax(V a, V b) { return {_mm512_max_ps(a.v, b.v)}; }
+inline V vmin(V a, V b) { return {_mm512_min_ps(a.v, b.v)}; }
+inline V vabs(V a) { return {_mm512_abs_ps(a.v)}; }
+inline V vfmadd(V a, V b, V c) { return {_mm512_fmadd_ps(a.v, b.v, c.v)}; }   // a * b + c
+inline V vfnmadd(V a, V b, V c) { return {_mm512_fnmadd_ps(a.v, b.v, c.v)}; } // c - a * b
+inline V vmask_max(V acc, Mask m, V x) { return {_mm512_mask_max_ps(acc.v, m, acc.v, x.v)}; }
+inline V vmaskz(Mask m, V a) { return {_mm512_maskz_mov_ps(m, a.v)}; }
+inline V vround(V a) { return {_mm512_roundscale_ps(a.v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)}; }
+inline V vtimes_pow2(V p, V n) { return {_mm512_scalef_ps(p.v, n.v)}; }  // p * 2^n, n integral
+inline V vselect_negative(V x, V if_negative, V otherwise) {
+  return {_mm512_mask_blend_ps(_mm512_cmp_ps_mask(x.v, _mm512_setzero_ps(), _CMP_LT_OQ), otherwise.v, if_negative.v)};
+}
+inline float vreduce_add(V a) { return _mm512_reduce_add_ps(a.v); }
+inline float vreduce_max(V a) { return _mm512_reduce_max_ps(a.v); }
+#elif defined(__AVX2__) && defined(__FMA__)
+struct V {
+  __m256 lo, hi;
+};
+struct Mask {
+  __m256i lo, hi;  // all-ones lanes are active
+};
+inline Mask tail_mask(int64_t left) {
+  const __m256i n = _mm256_set1_epi32(static_cast<int>(left < 16 ? left : 16));
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  return {_mm256_cmpgt_epi32(n, lanes), _mm256_cmpgt_epi32(n, _mm256_add_epi32(lanes, _mm256_set1_epi32(8)))};
+}
+inline V vload(const float* p) { return {_mm256_loadu_ps(p), _mm256_loadu_ps(p + 8)}; }
+inline V vload_masked(Mask m, const float* p) { return {_mm256_maskload_ps(p, m.lo), _mm256_maskload_ps(p + 8, m.hi)}; }
+inline void vstore(float* p, V a) {
+  _mm256_storeu_ps(p, a.lo);
+  _mm256_storeu_ps(p + 8, a.hi);
+}
+inline void vstore_masked(float* p, Mask m, V a) {
+  _mm256_maskstore_ps(p, m.lo, a.lo);
+  _mm256_maskstore_ps(p + 8, m.hi, a.hi);
+}
+inline V vset1(float x) { return {_mm256_set1_ps(x), _mm256_set1_ps(x)}; }
+inline V vzero() { return {_mm256_setzero_ps(), _mm256_setzero_ps()}; }
+inline V vadd(V a, V b) { return {_mm256_add_ps(a.lo, b.lo), _mm256_add_ps(a.hi, b.hi)}; }
+inline V vsub(V a, V b) { return {_mm256_sub_ps(a.lo, b.lo), _mm256_sub_ps(a.hi, b.hi)}; }
+inline V vmul(V a, V b) { return {_mm256_mul_ps(a.lo, b.lo), _mm256_mul_ps(a.hi, b.hi)}; }
+inline V vdiv(V a, V b) { return {_mm256_div_ps(a.lo, b.lo), _mm256_div_ps(a.hi, b.hi)}; }
+inline V vmax(V a, V b) { return {_mm256_max_ps(a.lo, b.lo), _mm256_max_ps(a.hi, b.hi)}; }
+inline V vmin(V a, V b) { return {_mm256_min_ps(a.lo, b.lo), _mm256_min_ps(a.hi, b.hi)}; }
+inline V vabs(V a) {
+  const __m256 sign = _mm256_set1_ps(-0.0f);
+  return {_mm256_andnot_ps(sign, a.lo), _mm256_andnot_ps(sign, a.hi)};
+}
+inline V vfmadd(V a, V b, V c) { return {_mm256_fmadd_ps(a.lo, b.lo, c.lo), _mm256_fmadd_ps(a.hi, b.hi, c.hi)}; }
+inline V vfnmadd(V a, V b, V c) { return {_mm256_fnmadd_ps(a.lo, b.lo, c.lo), _mm256_fnmadd_ps(a.hi, b.hi, c.hi)}; }
+inline V vmask_max(V acc, Mask m, V x) {
+  return {_mm256_blendv_ps(acc.lo, _mm256_max_ps(acc.lo, x.lo), _mm256_castsi256_ps(m.lo)),
+          _mm256_blendv_ps(acc.hi, _mm256_max_ps(acc.hi, x.hi), _mm256_castsi256_ps(m.hi))};
+}
+inline V vmaskz(Mask m, V a) {
+  return {_mm256_and_ps(a.lo, _mm256_castsi256_ps(m.lo)), _mm256_and_ps(a.hi, _mm256_castsi256_ps(m.hi))};
+}
+inline V vround(V a) {
+  constexpr int mode = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+  return {_mm256_round_ps(a.lo, mode), _mm256_round_ps(a.hi, mode)};
+}
+inline __m256 pow2_8(__m256 n) {  // 2^n for integral n in [-126, 127], built in the exponent bits
+  return _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23));
+}
+inline V vtimes_pow2(V p, V n) { return {_mm256_mul_ps(p.lo, pow2_8(n.lo)), _mm256_mul_ps(p.hi, pow2_8(n.hi))}; }
+inline V vselect_negative(V x, V if_negative, V otherwise) {
+  const __m256 zero = _mm256_setzero_ps();
+  return {_mm256_blendv_ps(otherwise.lo, if_negative.lo, _mm256_cmp_ps(x.lo, zero, _CMP_LT_OQ)),
+          _mm256_blendv_ps(otherwise.hi, if_negative.hi, _mm256_cmp_ps(x.hi, zero, _CMP_LT_OQ))};
+}
+inline float hsum8(__m256 a) {
+  __m128 s = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps(a, 1));
+  s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_add_ss(s, _mm_movehdup_ps(s)));
+}
+inline float hmax8(__m256 a) {
+  __m128 s = _mm_max_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps(a, 1));
+  s = _mm_max_ps(s, _mm_movehl_ps(s, s));
+  return _mm_cvtss_f32(_mm_max_ss(s, _mm_movehdup_ps(s)));
+}
+inline float vreduce_add(V a) { return hsum8(_mm256_add_ps(a.lo, a.hi)); }
+inline float vreduce_max(V a) { return hmax8(_mm256_max_ps(a.lo, a.hi)); }
+#else
+#error "decode_attention.cpp needs AVX-512F or AVX2 with FMA (build with -mavx512f -mfma or -mavx2 -mfma)"
+#endif
 
-inline __mmask16 tail_mask(int64_t left) {
-  return left >= 16 ? static_cast<__mmask16>(0xFFFF) : static_cast<__mmask16>((1u << left) - 1u);
+// exp(x) for x <= 0 on 16 lanes: x = n ln2 + r with |r| <= ln2 / 2, exp(r) by its degree-6
+// Taylor polynomial (relative error below 2e-7), times 2^n.
+inline V exp_nonpositive(V x) {
+  x = vmax(x, vset1(-87.0f));
+  const V n = vround(vmul(x, vset1(1.44269504088896341f)));
+  V r = vfnmadd(n, vset1(0.693145751953125f), x);  // ln2 in two parts
+  r = vfnmadd(n, vset1(1.428606765330187e-06f), r);
+  V p = vset1(1.f / 720.f);
+  p = vfmadd(p, r, vset1(1.f / 120.f));
+  p = vfmadd(p, r, vset1(1.f / 24.f));
+  p = vfmadd(p, r, vset1(1.f / 6.f));
+  p = vfmadd(p, r, vset1(0.5f));
+  p = vfmadd(p, r, vset1(1.f));
+  p = vfmadd(p, r, vset1(1.f));
+  return vtimes_pow2(p, n);
 }
 
 // Scores of K queries against n keys stored transposed ([16, ld]) into scores[i * stride + l],
 // and their running row maxima.
 template <int K>
 inline void score_keys(const float (*q)[kHeadDim], const float* keys, int64_t ld, int64_t n, float* scores,
-                       int64_t stride, __m512* row_max) {
+                       int64_t stride, V* row_max) {
   for (int64_t l0 = 0; l0 < n; l0 += 16) {  // 16 keys at a time
-    const __mmask16 mask = tail_mask(n - l0);
-    __m512 acc[K];
-    for (int i = 0; i < K; ++i) acc[i] = _mm512_setzero_ps();
+    const Mask mask = tail_mask(n - l0);
+    V acc[K];
+    for (int i = 0; i < K; ++i) acc[i] = vzero();
     for (int64_t d = 0; d < kHeadDim; ++d) {
-      const __m512 k_d = _mm512_maskz_loadu_ps(mask, keys + d * ld + l0);
-      for (int i = 0; i < K; ++i) acc[i] = _mm512_fmadd_ps(_mm512_set1_ps(q[i][d]), k_d, acc[i]);
+      const V k_d = vload_masked(mask, keys + d * ld + l0);
+      for (int i = 0; i < K; ++i) acc[i] = vfmadd(vset1(q[i][d]), k_d, acc[i]);
     }
     for (int i = 0; i < K; ++i) {
-      _mm512_mask_storeu_ps(scores + i * stride + l0, mask, acc[i]);
-      row_max[i] = _mm512_mask_max_ps(row_max[i], mask, row_max[i], acc[i]);
+      vstore_masked(scores + i * stride + l0, mask, acc[i]);
+      row_max[i] = vmask_max(row_max[i], mask, acc[i]);
     }
   }
 }
 
 // out_i += sum_l weights[i * stride + l] * values[l] over n values [n, 16].
 template <int K>
-inline void weigh_values(const float* weights, int64_t stride, const float* values, int64_t n, __m512* out) {
+inline void weigh_values(const float* weights, int64_t stride, const float* values, int64_t n, V* out) {
   for (int64_t l = 0; l < n; ++l) {
-    const __m512 v_l = _mm512_loadu_ps(values + l * kHeadDim);
-    for (int i = 0; i < K; ++i) out[i] = _mm512_fmadd_ps(_mm512_set1_ps(weights[i * stride + l]), v_l, out[i]);
+    const V v_l = vload(values + l * kHeadDim);
+    for (int i = 0; i < K; ++i) out[i] = vfmadd(vset1(weights[i * stride + l]), v_l, out[i]);
   }
 }
 
@@ -85,40 +186,40 @@ void pair_attention(const float* qkv_mh, const float* bias_h, int64_t row, int64
                     const float* prefix_values, int64_t P, float* keys, float* values, int64_t L, int64_t pos,
                     float* scores, int64_t stride, float* out_mh, float scale) {
   const int64_t end = pos + K, part = H * kHeadDim;  // floats between q, k and v of one token
-  const __m512 bq = _mm512_loadu_ps(bias_h), bk = _mm512_loadu_ps(bias_h + part),
-               bv = _mm512_loadu_ps(bias_h + 2 * part);
+  const V bq = vload(bias_h), bk = vload(bias_h + part),
+               bv = vload(bias_h + 2 * part);
   for (int i = 0; i < K; ++i) {  // this frame's keys (transposed) and values into the caches
     alignas(64) float k_in[kHeadDim];
-    _mm512_store_ps(k_in, _mm512_add_ps(_mm512_loadu_ps(qkv_mh + i * row + part), bk));
+    vstore(k_in, vadd(vload(qkv_mh + i * row + part), bk));
     for (int64_t d = 0; d < kHeadDim; ++d) keys[d * L + pos + i] = k_in[d];
-    _mm512_storeu_ps(values + (pos + i) * kHeadDim, _mm512_add_ps(_mm512_loadu_ps(qkv_mh + i * row + 2 * part), bv));
+    vstore(values + (pos + i) * kHeadDim, vadd(vload(qkv_mh + i * row + 2 * part), bv));
   }
   alignas(64) float q[K][kHeadDim];
   for (int i = 0; i < K; ++i)
-    _mm512_store_ps(q[i], _mm512_mul_ps(_mm512_add_ps(_mm512_loadu_ps(qkv_mh + i * row), bq), _mm512_set1_ps(scale)));
-  __m512 row_max[K];
-  for (int i = 0; i < K; ++i) row_max[i] = _mm512_set1_ps(-INFINITY);
+    vstore(q[i], vmul(vadd(vload(qkv_mh + i * row), bq), vset1(scale)));
+  V row_max[K];
+  for (int i = 0; i < K; ++i) row_max[i] = vset1(-INFINITY);
   score_keys<K>(q, prefix_keys, P, P, scores, stride, row_max);  // columns 0..P
   score_keys<K>(q, keys, L, end, scores + P, stride, row_max);     // columns P..P+end
   const int64_t n = P + end;
   float inv_sum[K];
   for (int i = 0; i < K; ++i) {  // scores -> exp(score - row max), and the row sums
-    const __m512 m_i = _mm512_set1_ps(_mm512_reduce_max_ps(row_max[i]));
-    __m512 sum = _mm512_setzero_ps();
+    const V m_i = vset1(vreduce_max(row_max[i]));
+    V sum = vzero();
     for (int64_t l0 = 0; l0 < n; l0 += 16) {
       float* s = scores + i * stride + l0;
-      const __m512 e = _mm512_maskz_mov_ps(tail_mask(n - l0), exp_nonpositive(_mm512_sub_ps(_mm512_loadu_ps(s), m_i)));
-      _mm512_storeu_ps(s, e);
-      sum = _mm512_add_ps(sum, e);
+      const V e = vmaskz(tail_mask(n - l0), exp_nonpositive(vsub(vload(s), m_i)));
+      vstore(s, e);
+      sum = vadd(sum, e);
     }
-    inv_sum[i] = 1.f / _mm512_reduce_add_ps(sum);
+    inv_sum[i] = 1.f / vreduce_add(sum);
   }
-  __m512 out[K];
-  for (int i = 0; i < K; ++i) out[i] = _mm512_setzero_ps();
+  V out[K];
+  for (int i = 0; i < K; ++i) out[i] = vzero();
   weigh_values<K>(scores, stride, prefix_values, P, out);
   weigh_values<K>(scores + P, stride, values, end, out);
   for (int i = 0; i < K; ++i)
-    _mm512_storeu_ps(out_mh + i * H * kHeadDim, _mm512_mul_ps(out[i], _mm512_set1_ps(inv_sum[i])));
+    vstore(out_mh + i * H * kHeadDim, vmul(out[i], vset1(inv_sum[i])));
 }
 
 template <int K>
@@ -214,31 +315,31 @@ void adaln_rows(const at::Tensor& x, const at::Tensor* a, const at::Tensor* a_bi
   float* ho = h.data_ptr<float>();
   const float inv_w = 1.f / static_cast<float>(W), offset = static_cast<float>(scale_offset);
   at::parallel_for(0, x.size(0) * K, 32, [&](int64_t r0, int64_t r1) {
-    __m512 v[64];
+    V v[64];
     for (int64_t r = r0; r < r1; ++r) {
       const int64_t m = r / K;
-      __m512 sum = _mm512_setzero_ps();
+      V sum = vzero();
       for (int64_t c = 0; c < nv; ++c) {
-        __m512 xv = _mm512_loadu_ps(xin + r * W + 16 * c);
+        V xv = vload(xin + r * W + 16 * c);
         if (ain) {
-          const __m512 av = _mm512_add_ps(_mm512_loadu_ps(ain + r * W + 16 * c), _mm512_loadu_ps(ab + 16 * c));
-          xv = _mm512_fmadd_ps(_mm512_loadu_ps(g + m * gs + 16 * c), av, xv);
+          const V av = vadd(vload(ain + r * W + 16 * c), vload(ab + 16 * c));
+          xv = vfmadd(vload(g + m * gs + 16 * c), av, xv);
         }
         v[c] = xv;
-        sum = _mm512_add_ps(sum, xv);
+        sum = vadd(sum, xv);
       }
-      const __m512 mean = _mm512_set1_ps(_mm512_reduce_add_ps(sum) * inv_w);
-      __m512 sq = _mm512_setzero_ps();
+      const V mean = vset1(vreduce_add(sum) * inv_w);
+      V sq = vzero();
       for (int64_t c = 0; c < nv; ++c) {
-        if (xo) _mm512_storeu_ps(xo + r * W + 16 * c, v[c]);
-        const __m512 dv = _mm512_sub_ps(v[c], mean);
-        sq = _mm512_fmadd_ps(dv, dv, sq);
+        if (xo) vstore(xo + r * W + 16 * c, v[c]);
+        const V dv = vsub(v[c], mean);
+        sq = vfmadd(dv, dv, sq);
       }
-      const __m512 rstd = _mm512_set1_ps(1.f / std::sqrt(_mm512_reduce_add_ps(sq) * inv_w + static_cast<float>(eps)));
+      const V rstd = vset1(1.f / std::sqrt(vreduce_add(sq) * inv_w + static_cast<float>(eps)));
       for (int64_t c = 0; c < nv; ++c) {
-        const __m512 s = _mm512_add_ps(_mm512_loadu_ps(sc + m * scs + 16 * c), _mm512_set1_ps(offset));
-        const __m512 n = _mm512_mul_ps(_mm512_sub_ps(v[c], mean), rstd);
-        _mm512_storeu_ps(ho + r * W + 16 * c, _mm512_fmadd_ps(n, s, _mm512_loadu_ps(sh + m * shs + 16 * c)));
+        const V s = vadd(vload(sc + m * scs + 16 * c), vset1(offset));
+        const V n = vmul(vsub(v[c], mean), rstd);
+        vstore(ho + r * W + 16 * c, vfmadd(n, s, vload(sh + m * shs + 16 * c)));
       }
     }
   });
@@ -269,17 +370,16 @@ std::tuple<at::Tensor, at::Tensor> adaln_residual(const at::Tensor& x, const at:
 // out = gelu(h + bias), the exact (erf) GELU: gelu(x) = x - x/2 erfc(x/sqrt2) for x >= 0 and
 // x/2 erfc(-x/sqrt2) below, with erfc(z) = t exp(-z^2 + p(t)), t = 1/(1 + z/2) (Numerical
 // Recipes' Chebyshev fit, relative error below 1.2e-7). h [..., n] contiguous, bias [n].
-inline __m512 gelu16(__m512 x) {
-  const __m512 z = _mm512_mul_ps(_mm512_abs_ps(x), _mm512_set1_ps(0.70710678118654752f));
-  const __m512 t = _mm512_div_ps(_mm512_set1_ps(1.f), _mm512_fmadd_ps(z, _mm512_set1_ps(0.5f), _mm512_set1_ps(1.f)));
+inline V gelu16(V x) {
+  const V z = vmul(vabs(x), vset1(0.70710678118654752f));
+  const V t = vdiv(vset1(1.f), vfmadd(z, vset1(0.5f), vset1(1.f)));
   static const float c[10] = {-1.26551223f, 1.00002368f, 0.37409196f, 0.09678418f, -0.18628806f,
                               0.27886807f,  -1.13520398f, 1.48851587f, -0.82215223f, 0.17087277f};
-  __m512 p = _mm512_set1_ps(c[9]);
-  for (int i = 8; i >= 0; --i) p = _mm512_fmadd_ps(p, t, _mm512_set1_ps(c[i]));
-  const __m512 e = exp_nonpositive(_mm512_min_ps(_mm512_fnmadd_ps(z, z, p), _mm512_setzero_ps()));
-  const __m512 half_x_erfc = _mm512_mul_ps(_mm512_mul_ps(_mm512_set1_ps(0.5f), x), _mm512_mul_ps(t, e));
-  const __mmask16 neg = _mm512_cmp_ps_mask(x, _mm512_setzero_ps(), _CMP_LT_OQ);
-  return _mm512_mask_blend_ps(neg, _mm512_sub_ps(x, half_x_erfc), half_x_erfc);
+  V p = vset1(c[9]);
+  for (int i = 8; i >= 0; --i) p = vfmadd(p, t, vset1(c[i]));
+  const V e = exp_nonpositive(vmin(vfnmadd(z, z, p), vzero()));
+  const V half_x_erfc = vmul(vmul(vset1(0.5f), x), vmul(t, e));
+  return vselect_negative(x, half_x_erfc, vsub(x, half_x_erfc));
 }
 
 at::Tensor bias_gelu(const at::Tensor& h, const at::Tensor& bias) {
@@ -294,10 +394,10 @@ at::Tensor bias_gelu(const at::Tensor& h, const at::Tensor& bias) {
   at::parallel_for(0, h.numel() / n, 32, [&](int64_t r0, int64_t r1) {
     for (int64_t r = r0; r < r1; ++r)
       for (int64_t c0 = 0; c0 < n; c0 += 16) {
-        const __mmask16 mask = tail_mask(n - c0);
-        const __m512 x =
-            _mm512_add_ps(_mm512_maskz_loadu_ps(mask, in + r * n + c0), _mm512_maskz_loadu_ps(mask, b + c0));
-        _mm512_mask_storeu_ps(o + r * n + c0, mask, gelu16(x));
+        const Mask mask = tail_mask(n - c0);
+        const V x =
+            vadd(vload_masked(mask, in + r * n + c0), vload_masked(mask, b + c0));
+        vstore_masked(o + r * n + c0, mask, gelu16(x));
       }
   });
   return out;
