@@ -439,3 +439,19 @@ def test_ridge_readout_recovers_linear_map_fit_on_train_only():
     ro = RidgeReadout().fit(tokens[:2000], y[:2000], groups[:2000])  # the last 2 groups are held out
     err = np.sqrt(((ro.predict(tokens[2000:]) - y[2000:]) ** 2).sum(1).mean())
     assert err < 0.2 * np.sqrt((y[2000:] ** 2).sum(1).mean()) and ro.alpha == min(ro.cv_rmse, key=ro.cv_rmse.get)
+
+
+def test_ridge_readout_can_choose_alpha_on_the_mean_displacement_error():
+    from c3jepa_ros.eval.readout import RidgeReadout
+
+    rng = np.random.default_rng(2)
+    tokens = rng.normal(size=(600, 5, 8))
+    y = tokens.reshape(600, -1) @ rng.normal(size=(40, 3)) + rng.normal(size=(600, 3))
+    groups = np.repeat(np.arange(6), 100)
+    rmse = RidgeReadout().fit(tokens, y, groups)
+    norm = RidgeReadout(cv_error="mean_norm").fit(tokens, y, groups)
+    # per alpha, the mean Euclidean error of a sample is at most the RMSE over samples (Jensen)
+    assert all(norm.cv_rmse[a] <= rmse.cv_rmse[a] + 1e-12 for a in rmse.cv_rmse)
+    assert norm.alpha == min(norm.cv_rmse, key=norm.cv_rmse.get)
+    with pytest.raises(ValueError, match="cv_error"):
+        RidgeReadout(cv_error="mae").fit(tokens, y, groups)

@@ -8,8 +8,9 @@ predictor``: the issue's readout maps tokens to the relative position, and ``eva
 fits it on train states (ridge, recording-grouped CV), then scores the predicted 3 s motion
 R(z_T) - R(z_0). A readout fitted on positions need not be the best one for motions, so here a
 second ridge readout is fitted on what the metric scores: the 12-step token change of
-train-split windows against the 12-step change of the relative position (alpha by 3-fold
-recording-grouped CV inside the train split). Both readouts score the shipped predictor's
+train-split windows against the 12-step change of the relative position (the same ridge and
+recording-grouped CV over alpha as the position readout, inside the train split, but choosing
+alpha on the mean displacement error the metric scores). Both readouts score the shipped predictor's
 rollouts under the recorded commands and the true future tokens (a perfect predictor) on the
 test windows, as ratios of persistence's error (the true motion's size).
 """
@@ -26,28 +27,16 @@ import torch
 from c3jepa_ros.checkpoints import default_stem
 from c3jepa_ros.data.token_windows import load_token_recordings
 from c3jepa_ros.eval.predictor import collect_windows, fit_position_readout, rollout
-from c3jepa_ros.eval.readout import ridge_solve
+from c3jepa_ros.eval.readout import RidgeReadout
 from c3jepa_ros.model.predictor import load_predictor
 
-ALPHAS = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
-
-
-def fit_motion_readout(windows: dict, H: int, folds: int = 3) -> tuple[tuple, float, dict]:
-    """Ridge from the window's terminal token change to its relative-position change."""
-    dz = (windows["states"][:, -1] - windows["states"][:, H - 1]).reshape(len(windows["states"]), -1)  # [W, 5*D]
+def fit_motion_readout(windows: dict, H: int) -> RidgeReadout:
+    """The readout's ridge (its grouped CV over alpha included), fitted from each window's
+    terminal token change to its relative-position change."""
+    dz = windows["states"][:, -1] - windows["states"][:, H - 1]  # [W, 5, D]
     dr = windows["rel"][:, -1] - windows["rel"][:, H - 1]  # [W, 3]
-    ok = np.isfinite(dr).all(1)
-    X, Y, groups = dz[ok].astype(np.float64), dr[ok].astype(np.float64), np.asarray(windows["rec"])[ok]
-    keys = np.unique(groups)
-    fold_of = {k: i % folds for i, k in enumerate(np.random.default_rng(0).permutation(keys))}
-    fold = np.array([fold_of[k] for k in groups])
-    cv = {}
-    for a in ALPHAS:
-        err = [np.linalg.norm(((X[fold == f] - mx) / sx) @ coef + my - Y[fold == f], axis=1)
-               for f in range(folds) for mx, sx, my, coef in [ridge_solve(X[fold != f], Y[fold != f], a)]]
-        cv[a] = float(np.concatenate(err).mean())
-    alpha = min(cv, key=cv.get)
-    return ridge_solve(X, Y, alpha), alpha, cv
+    # chosen on the mean displacement error, the metric's own measure
+    return RidgeReadout(cv_error="mean_norm").fit(dz, dr, windows["rec"])  # drops non-finite targets
 
 
 def main() -> int:
@@ -77,11 +66,11 @@ def main() -> int:
 
     # eval predictor's position readout, fitted the same way on its own draw of train states
     position = fit_position_readout(train, np.random.default_rng(0))
-    (mx, sx, my, coef), alpha, cv = fit_motion_readout(collect_windows(train, H + F, H, 4), H)
+    motion = fit_motion_readout(collect_windows(train, H + F, H, 4), H)
     res = {"windows": int(ok.sum()), "recordings": len(test), "persistence_cm": 100 * float(persistence),
            "position_fitted": ratios(lambda z: position.predict(z) - position.predict(anchor)),
-           "motion_fitted": {**ratios(lambda z: (((z - anchor).reshape(len(z), -1) - mx) / sx) @ coef + my),
-                             "alpha": alpha, "cv_mean_error_cm": {str(a): 100 * e for a, e in cv.items()}},
+           "motion_fitted": {**ratios(lambda z: motion.predict(z - anchor)), "alpha": motion.alpha,
+                             "cv_mean_error_m": {str(a): e for a, e in motion.cv_rmse.items()}},
            "model_id": model.model_id, "tokens": args.tokens, "split": args.split}
     for name in ("position_fitted", "motion_fitted"):
         r = res[name]

@@ -29,12 +29,15 @@ def ridge_solve(X: np.ndarray, Y: np.ndarray, alpha: float):
 class RidgeReadout:
     alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6)
     folds: int = 3
+    # CV criterion: "rmse" over all outputs, or "mean_norm", the mean Euclidean error per sample
+    # (what a displacement metric in cm scores)
+    cv_error: str = "rmse"
     alpha: float = 1.0
     mean_x: np.ndarray | None = None
     std_x: np.ndarray | None = None
     mean_y: np.ndarray | None = None
     coef: np.ndarray | None = None  # [F, Y]
-    cv_rmse: dict[float, float] = field(default_factory=dict)
+    cv_rmse: dict[float, float] = field(default_factory=dict)  # CV error by alpha (m), per cv_error
 
     @staticmethod
     def features(tokens: np.ndarray) -> np.ndarray:
@@ -54,13 +57,16 @@ class RidgeReadout:
         keys = np.unique(g)
         fold_of = {k: i % self.folds for i, k in enumerate(np.random.default_rng(0).permutation(keys))}
         fold = np.array([fold_of[k] for k in g])
+        if self.cv_error not in ("rmse", "mean_norm"):
+            raise ValueError(f"readout: cv_error must be 'rmse' or 'mean_norm', got {self.cv_error!r}")
         if len(keys) >= self.folds:
             for a in self.alphas:
                 err = []
                 for f in range(self.folds):
                     mx, sx, my, coef = self._solve(X[fold != f], Y[fold != f], a)
                     err.append(((((X[fold == f] - mx) / sx) @ coef + my - Y[fold == f]) ** 2).sum(1))
-                self.cv_rmse[a] = float(np.sqrt(np.concatenate(err).mean()))
+                sq = np.concatenate(err)  # squared error per sample
+                self.cv_rmse[a] = float(np.sqrt(sq.mean()) if self.cv_error == "rmse" else np.sqrt(sq).mean())
             self.alpha = min(self.cv_rmse, key=self.cv_rmse.get)
         self.mean_x, self.std_x, self.mean_y, self.coef = self._solve(X, Y, self.alpha)
         return self

@@ -68,12 +68,11 @@ def load(verbose: bool = False) -> bool:
     with _lock:
         if _state["loaded"] is not None:
             return _state["loaded"]
-        if os.environ.get("C3JEPA_FUSED_DECODE", "1") == "0":
-            return _finish(False, "disabled by C3JEPA_FUSED_DECODE=0", quiet=True)
         isa = target_isa()
         if isa is None:
-            return _finish(False, f"this CPU runs torch at {torch.backends.cpu.get_cpu_capability()}, "
-                                  "not AVX-512 or AVX2", quiet=True)
+            why = ("disabled by C3JEPA_FUSED_DECODE=0" if os.environ.get("C3JEPA_FUSED_DECODE") == "0" else
+                   f"this CPU runs torch at {torch.backends.cpu.get_cpu_capability()}, not AVX-512 or AVX2")
+            return _finish(False, why, quiet=True)
         try:
             from torch.utils.cpp_extension import load as load_extension
 
@@ -88,7 +87,7 @@ def load(verbose: bool = False) -> bool:
 def _finish(ok: bool, reason: str, quiet: bool = False) -> bool:
     _state.update(loaded=ok, reason=reason)
     if not ok and not quiet:
-        log.warning("predictor rollouts use the plain PyTorch attention: %s", reason)
+        log.warning("predictor rollouts use the plain PyTorch ops: %s", reason)
     return ok
 
 
@@ -126,7 +125,7 @@ def fused_ops(x: Tensor, heads: int, tokens: int):
     apply to a rollout on tensors like ``x`` [M, K, W], else None (plain PyTorch ops)."""
     if getattr(_local, "disabled", 0) or x.device.type != "cpu" or x.dtype != torch.float32:
         return None
-    if x.shape[-1] // heads != HEAD_DIM or x.shape[-1] % HEAD_DIM or not 1 <= tokens <= MAX_TOKENS:
+    if x.shape[-1] != HEAD_DIM * heads or not 1 <= tokens <= MAX_TOKENS:
         return None
     return torch.ops.c3jepa if load() else None
 
